@@ -1,0 +1,9 @@
+# Ground station + built-in PX4 emulator. Default command: the headless demo flight on the emulator.
+FROM python:3.11-slim
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY groundstation ./groundstation
+COPY sim_stub ./sim_stub
+COPY missions ./missions
+RUN pip install --no-cache-dir .
+CMD ["groundstation", "fly", "missions/demo.yaml", "--sim"]
