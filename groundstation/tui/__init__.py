@@ -1,0 +1,6 @@
+"""Textual operator TUI: widgets render :class:`~groundstation.state.StationSnapshot`; commands go to the engine."""
+
+from groundstation.tui.app import GroundStationApp
+from groundstation.tui.commands import SnapshotView, StationView
+
+__all__ = ["GroundStationApp", "SnapshotView", "StationView"]

@@ -1,0 +1,133 @@
+"""Live top-down map of the common NED frame (north up, east right), auto-scaled to everything it shows."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+from rich.style import Style
+from rich.text import Text
+from textual.widget import Widget
+
+from groundstation.state import LinkStatus, Role, StationSnapshot, VehicleSnapshot
+from groundstation.tui.canvas import BrailleCanvas
+
+MIN_SPAN_M = 10.0  # the map never zooms in further than this (metres across)
+MARGIN = 1.15  # room around the outermost thing drawn
+
+STYLE_FENCE = Style(color="bright_black")
+STYLE_PATH = Style(color="blue")
+STYLE_INFLUENCE = Style(color="dark_orange")
+STYLE_COLLISION = Style(color="red")
+STYLE_SLOT = Style(color="green")
+STYLE_ROLE = {Role.LEADER: Style(color="yellow", bold=True), Role.FOLLOWER: Style(color="cyan", bold=True)}
+STYLE_LOST = Style(color="red", bold=True, reverse=True)
+
+
+def _extent_points(snap: StationSnapshot) -> Iterable[tuple[float, float]]:
+    """(north, east) points, in metres, that must be visible."""
+    for v in snap.vehicles:
+        if v.pos_ned_m is not None:
+            yield v.pos_ned_m[0], v.pos_ned_m[1]
+    yield from snap.slots_ned_m
+    yield from snap.leader_path_ned_m
+    yield from snap.geofence_ned_m
+    for o in snap.obstacles:
+        r = max(o.influence_radius_m, o.collision_radius_m)
+        yield o.north_m - r, o.east_m - r
+        yield o.north_m + r, o.east_m + r
+    if snap.geofence_radius_m is not None:
+        yield -snap.geofence_radius_m, -snap.geofence_radius_m
+        yield snap.geofence_radius_m, snap.geofence_radius_m
+
+
+class MapProjection:
+    """Maps (north, east) metres to canvas dots, centred on the given points and scaled to fit them all."""
+
+    def __init__(self, points: list[tuple[float, float]], width_dots: int, height_dots: int) -> None:
+        norths = [p[0] for p in points] or [0.0]
+        easts = [p[1] for p in points] or [0.0]
+        self.centre_n = (max(norths) + min(norths)) / 2
+        self.centre_e = (max(easts) + min(easts)) / 2
+        span_n = max(max(norths) - min(norths), MIN_SPAN_M) * MARGIN
+        span_e = max(max(easts) - min(easts), MIN_SPAN_M) * MARGIN
+        self.metres_per_dot = max(span_n / max(height_dots, 1), span_e / max(width_dots, 1))
+        self._half_w = width_dots / 2
+        self._half_h = height_dots / 2
+
+    def __call__(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """(x, y) dots of a point."""
+        return (
+            self._half_w + (east_m - self.centre_e) / self.metres_per_dot,
+            self._half_h - (north_m - self.centre_n) / self.metres_per_dot,
+        )
+
+    def dots(self, metres: float) -> float:
+        return metres / self.metres_per_dot
+
+
+def _vehicle_style(v: VehicleSnapshot) -> Style:
+    return STYLE_LOST if v.link is LinkStatus.LOST else STYLE_ROLE[v.role]
+
+
+def _polyline(canvas: BrailleCanvas, pts: list[tuple[float, float]], style: Style, *, closed: bool, every: int) -> None:
+    ends = list(zip(pts, pts[1:] + pts[:1])) if closed and len(pts) > 2 else list(zip(pts, pts[1:]))
+    for (x0, y0), (x1, y1) in ends:
+        canvas.line(x0, y0, x1, y1, style, every=every)
+
+
+def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[Text, float]:
+    """Render ``snap`` on a ``cols`` x ``rows`` cell canvas; returns the text and the metres per cell column."""
+    canvas = BrailleCanvas(cols, rows)
+    proj = MapProjection(list(_extent_points(snap)), canvas.width_dots, canvas.height_dots)
+    fence = [proj(n, e) for n, e in snap.geofence_ned_m]
+    _polyline(canvas, fence, STYLE_FENCE, closed=True, every=2)
+    if snap.geofence_radius_m is not None:
+        canvas.circle(*proj(0.0, 0.0), proj.dots(snap.geofence_radius_m), STYLE_FENCE, every=2)
+    _polyline(canvas, [proj(n, e) for n, e in snap.leader_path_ned_m], STYLE_PATH, closed=False, every=2)
+    for o in snap.obstacles:
+        centre = proj(o.north_m, o.east_m)
+        canvas.circle(*centre, proj.dots(o.influence_radius_m), STYLE_INFLUENCE, every=2)
+        canvas.circle(*centre, proj.dots(o.collision_radius_m), STYLE_COLLISION, filled=True)
+    for n, e in snap.slots_ned_m:
+        canvas.text(*proj(n, e), "+", STYLE_SLOT)
+    for v in snap.vehicles:
+        if v.pos_ned_m is not None:
+            canvas.text(*proj(v.pos_ned_m[0], v.pos_ned_m[1]), str(v.system_id), _vehicle_style(v))
+    return canvas.to_text(), 2 * proj.metres_per_dot
+
+
+def _fmt_scale(metres_per_col: float) -> str:
+    digits = max(0, 1 - int(math.floor(math.log10(metres_per_col)))) if metres_per_col > 0 else 1
+    return f"1 col = {metres_per_col:.{min(digits, 3)}f} m"
+
+
+class MapView(Widget):
+    """Top-down map widget; call :meth:`show` with each new snapshot."""
+
+    DEFAULT_CSS = """
+    MapView { border: round $primary; border-title-align: left; border-subtitle-align: right; }
+    """
+
+    def __init__(self, *, id: str | None = None) -> None:
+        super().__init__(id=id)
+        self._snap: StationSnapshot | None = None
+        self._text = Text("no positions yet", style="dim")
+        self.border_title = "Map  N\u2191"
+
+    def show(self, snap: StationSnapshot) -> None:
+        self._snap = snap
+        self._redraw()
+
+    def on_resize(self) -> None:
+        self._redraw()
+
+    def _redraw(self) -> None:
+        if self._snap is None or next(iter(_extent_points(self._snap)), None) is None:
+            return
+        self._text, metres_per_col = draw_map(self._snap, self.content_size.width, self.content_size.height)
+        self.border_subtitle = f"{_fmt_scale(metres_per_col)}  [green]+[/] slot  [red]\u25cf[/] obstacle"
+        self.refresh()
+
+    def render(self) -> Text:
+        return self._text
