@@ -1,0 +1,221 @@
+"""Latest-value telemetry cache of one vehicle, fed by one storing task per MAVSDK stream.
+
+MAVSDK's subscription queues are unbounded (pitfall 8), so every consumer only stores the newest item; readers
+take an immutable :class:`VehicleTelemetry` snapshot whenever they like, without awaiting anything.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, TelemetryAsync
+
+from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
+
+StatusTextSink = Callable[[int, StatusText, float], None]
+
+
+@dataclass(frozen=True)
+class VehicleTelemetry:
+    """Latest value of each stream of one vehicle; positions in the COMMON NED frame (metres)."""
+
+    system_id: int
+    connected: bool  # heartbeats arriving (MAVSDK drops a vehicle 3 s after its last HEARTBEAT)
+    pos_ned_m: np.ndarray | None  # (3,) north/east/down around the shared origin, from the GLOBAL position
+    vel_ned_mps: np.ndarray | None  # (3,) north/east/down velocity (GLOBAL_POSITION_INT)
+    yaw_deg: float | None  # heading, 0 = north, clockwise
+    position_time_s: float  # clock() when the last position arrived (-inf before the first one)
+    armed: bool
+    flight_mode: str  # MAVSDK FlightMode name: HOLD, OFFBOARD, TAKEOFF, LAND, RETURN_TO_LAUNCH, ...
+    landed_state: str  # ON_GROUND, TAKING_OFF, IN_AIR, LANDING, UNKNOWN
+    in_air: bool
+    health_ok: bool  # global + local + home position ok and armable
+    health_detail: str  # what is not ok, "" when all is
+    battery_pct: float | None  # 0..100
+    gps_fix: str  # FixType name: NO_GPS, NO_FIX, FIX_2D, FIX_3D, ...
+    gps_satellites: int
+    home: tuple[float, float, float] | None  # (latitude_deg, longitude_deg, absolute altitude_m AMSL)
+    last_status_text: str
+
+    def link_age_s(self, now_s: float) -> float:
+        """Seconds since the last position arrived (inf before the first one)."""
+        return now_s - self.position_time_s
+
+
+class VehicleCache:
+    """Mutable latest values of one vehicle; written only by its stream tasks, read through :meth:`snapshot`."""
+
+    RECENT_STATUS_TEXTS = 8
+
+    def __init__(self, system_id: int, clock: Callable[[], float]) -> None:
+        self.system_id = system_id
+        self._clock = clock
+        self.origin: GeodeticOrigin | None = None
+        self.connected = True
+        self.geodetic: tuple[float, float, float] | None = None  # lat_deg, lon_deg, absolute alt_m
+        self._pos_ned_m: np.ndarray | None = None  # derived from geodetic and origin on demand
+        self.position_time_s = -math.inf
+        self.vel_ned_mps: np.ndarray | None = None
+        self.yaw_deg: float | None = None
+        self.armed = False
+        self.flight_mode = "UNKNOWN"
+        self.landed_state = "UNKNOWN"
+        self.in_air = False
+        self.health_detail = "no health report yet"
+        self.battery_pct: float | None = None
+        self.gps_fix = "NO_GPS"
+        self.gps_satellites = 0
+        self.home: tuple[float, float, float] | None = None
+        self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
+        self.changed = asyncio.Event()  # set on every stored item; waiters clear it
+
+    def set_origin(self, origin: GeodeticOrigin) -> None:
+        self.origin = origin
+        self._pos_ned_m = None
+
+    def snapshot(self) -> VehicleTelemetry:
+        return VehicleTelemetry(
+            system_id=self.system_id,
+            connected=self.connected,
+            pos_ned_m=self._position_ned_m(),
+            vel_ned_mps=self.vel_ned_mps,
+            yaw_deg=self.yaw_deg,
+            position_time_s=self.position_time_s,
+            armed=self.armed,
+            flight_mode=self.flight_mode,
+            landed_state=self.landed_state,
+            in_air=self.in_air,
+            health_ok=not self.health_detail,
+            health_detail=self.health_detail,
+            battery_pct=self.battery_pct,
+            gps_fix=self.gps_fix,
+            gps_satellites=self.gps_satellites,
+            home=self.home,
+            last_status_text=self.status_texts[-1][2] if self.status_texts else "",
+        )
+
+    async def wait_for(self, test: Callable[[], bool], timeout_s: float) -> bool:
+        """Re-check ``test`` after every stored item until it holds (True) or ``timeout_s`` passes (False)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not test():
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                return False
+            self.changed.clear()
+            try:
+                await asyncio.wait_for(self.changed.wait(), remaining)
+            except TimeoutError:
+                pass
+        return True
+
+    def status_text_since(self, since_s: float, min_severity: int = StatusTextType.WARNING) -> str | None:
+        """The newest STATUSTEXT of at least ``min_severity`` that arrived at or after ``since_s``."""
+        for time_s, severity, text in reversed(self.status_texts):
+            if time_s < since_s:
+                break
+            if severity >= min_severity:
+                return text
+        return None
+
+    def _position_ned_m(self) -> np.ndarray | None:
+        if self._pos_ned_m is None and self.geodetic is not None and self.origin is not None:
+            ned = np.asarray(geodetic_to_ned(*self.geodetic, self.origin), dtype=float)
+            ned.flags.writeable = False
+            self._pos_ned_m = ned
+        return self._pos_ned_m
+
+    # -- stores: one per stream, each called with the newest item --------------------------------------------
+
+    def store_position(self, item: Any) -> None:
+        self.geodetic = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
+        self._pos_ned_m = None
+        self.position_time_s = self._clock()
+
+    def store_velocity(self, item: Any) -> None:
+        vel = np.array([item.north_m_s, item.east_m_s, item.down_m_s], dtype=float)
+        vel.flags.writeable = False
+        self.vel_ned_mps = vel
+
+    def store_heading(self, item: Any) -> None:
+        self.yaw_deg = None if math.isnan(item.heading_deg) else float(item.heading_deg)
+
+    def store_armed(self, item: bool) -> None:
+        self.armed = bool(item)
+
+    def store_flight_mode(self, item: Any) -> None:
+        self.flight_mode = item.name
+
+    def store_landed_state(self, item: Any) -> None:
+        self.landed_state = item.name
+
+    def store_in_air(self, item: bool) -> None:
+        self.in_air = bool(item)
+
+    def store_health(self, item: Any) -> None:
+        problems = [
+            name
+            for name, ok in (
+                ("no global position", item.is_global_position_ok),
+                ("no local position", item.is_local_position_ok),
+                ("no home position", item.is_home_position_ok),
+                ("not armable", item.is_armable),
+            )
+            if not ok
+        ]
+        self.health_detail = ", ".join(problems)
+
+    def store_battery(self, item: Any) -> None:
+        pct = item.remaining_percent
+        self.battery_pct = None if math.isnan(pct) else float(pct)
+
+    def store_gps_info(self, item: Any) -> None:
+        self.gps_fix = item.fix_type.name
+        self.gps_satellites = int(item.num_satellites)
+
+    def store_home(self, item: Any) -> None:
+        self.home = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
+
+    def store_status_text(self, item: StatusText) -> None:
+        self.status_texts.append((self._clock(), int(item.type), item.text))
+
+
+def start_streams(
+    telemetry: TelemetryAsync, cache: VehicleCache, on_status_text: Callable[[VehicleCache, StatusText], None]
+) -> list[asyncio.Task[None]]:
+    """Start one storing task per stream; the caller owns (and cancels) the returned tasks."""
+
+    def status_text(item: StatusText) -> None:
+        cache.store_status_text(item)
+        on_status_text(cache, item)
+
+    streams: list[tuple[AsyncIterator[Any], Callable[[Any], None]]] = [
+        (telemetry.subscribe_position(), cache.store_position),
+        (telemetry.subscribe_velocity_ned(), cache.store_velocity),
+        (telemetry.subscribe_heading(), cache.store_heading),
+        (telemetry.subscribe_armed(), cache.store_armed),
+        (telemetry.subscribe_flight_mode(), cache.store_flight_mode),
+        (telemetry.subscribe_landed_state(), cache.store_landed_state),
+        (telemetry.subscribe_in_air(), cache.store_in_air),
+        (telemetry.subscribe_health(), cache.store_health),
+        (telemetry.subscribe_battery(), cache.store_battery),
+        (telemetry.subscribe_gps_info(), cache.store_gps_info),
+        (telemetry.subscribe_home(), cache.store_home),
+        (telemetry.subscribe_status_text(), status_text),
+    ]
+    return [
+        asyncio.create_task(_store_each(stream, store, cache), name=f"telemetry-{cache.system_id}-{store.__name__}")
+        for stream, store in streams
+    ]
+
+
+async def _store_each(stream: AsyncIterator[Any], store: Callable[[Any], None], cache: VehicleCache) -> None:
+    async for item in stream:
+        store(item)
+        cache.changed.set()
