@@ -11,7 +11,7 @@ from rich.text import Text
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, DataTable, Footer, Label
+from textual.widgets import Button, DataTable, Footer, Input, Label
 
 from groundstation.errors import GroundStationError
 from groundstation.state import StationSnapshot
@@ -213,6 +213,10 @@ class GroundStationApp(App[None]):
             return
         shape = shape or chosen
         self._send(f"formation {shape}", self.station.set_formation(shape, spacing_m=spacing_m, heading_deg=heading_deg))
+
+    def on_input_submitted(self, event: Input.Submitted) -> None:
+        """Enter in the spacing or heading box applies the formation."""
+        self._apply_formation()
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
         scope, _, name = (event.button.id or "").partition("-")

@@ -52,7 +52,7 @@ class EventLog(RichLog):
     DEFAULT_CSS = "EventLog { border: round $primary; border-title-align: left; }"
 
     def __init__(self, *, id: str | None = None) -> None:
-        super().__init__(id=id, max_lines=1000, wrap=True, markup=False)
+        super().__init__(id=id, max_lines=1000, wrap=True, markup=False, min_width=20)
         self.border_title = "Events"
         self._last: Event | None = None
 
