@@ -1,0 +1,367 @@
+"""Mission file schema (pydantic v2): what a mission YAML may say, with units in every field name.
+
+Every model refuses unknown keys (listing the allowed ones) and documents each field with the docstring under
+it; ``missions/README.md`` is the reference for mission writers. Positions are (north, east) metres in the common
+local NED frame around the mission origin; altitudes are metres above the origin, up positive.
+
+Steps are written as a bare name (``takeoff``, ``land``, ``rtl``), a one-key mapping with a scalar
+(``formation: square``, ``hold: 5``, ``takeoff: 10``) or a one-key mapping with options
+(``goto: {waypoints_ne_m: [[0, 20]], speed_mps: 3}``); they validate into the ``*Step`` models below, each with
+a ``kind``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from groundstation.errors import LinkError
+from groundstation.link.urls import parse_connection
+from groundstation.state import Role
+
+PointNE = tuple[float, float]
+"""A (north_m, east_m) pair in the common frame."""
+
+Shape = Literal["square", "triangle", "line"]
+
+
+class StrictModel(BaseModel):
+    """Base of every mission model: frozen, unknown keys refused with the list of allowed keys."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_unknown_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            unknown = [str(k) for k in data if k not in cls.model_fields]
+            if unknown:
+                raise PydanticCustomError(
+                    "unknown_key",
+                    "unknown key {keys}",
+                    {"keys": ", ".join(repr(k) for k in unknown), "key": unknown[0], "expected": allowed_keys(cls)},
+                )
+        return data
+
+
+def allowed_keys(model: type[BaseModel]) -> str:
+    """The keys a mapping of ``model`` accepts, for error messages."""
+    return "one of: " + ", ".join(k for k, f in model.model_fields.items() if not f.exclude)
+
+
+class GeoPoint(StrictModel):
+    """A geodetic position (WGS-84)."""
+
+    lat_deg: float = Field(ge=-90, le=90)
+    """Latitude, degrees north."""
+    lon_deg: float = Field(ge=-180, le=180)
+    """Longitude, degrees east."""
+    alt_m: float = 0.0
+    """Altitude above mean sea level, metres."""
+
+
+class Vehicle(StrictModel):
+    """One vehicle of the fleet; the fleet's order is the formation's slot order."""
+
+    system_id: int = Field(ge=1, le=254)
+    """MAVLink system id of the vehicle (PX4 SITL instance i has i + 1)."""
+    connection: str
+    """Where to reach it: ``udpin://127.0.0.1:14540`` (also ``udpin:127.0.0.1:14540``, ``udpout://host:port``,
+    ``tcpout://host:port``, ``serial:///dev/ttyUSB0:57600``); stored in the MAVSDK 4 spelling."""
+    role: Role = Role.FOLLOWER
+    """``leader`` (follows the mission's reference directly) or ``follower`` (kept in shape by the stress matrix)."""
+
+    @field_validator("connection")
+    @classmethod
+    def _normalise_connection(cls, text: str) -> str:
+        try:
+            return parse_connection(text).mavsdk_url
+        except LinkError as exc:
+            raise PydanticCustomError("connection", "{reason}", {"reason": str(exc)}) from exc
+
+
+class Gains(StrictModel):
+    """Control gains of the formation law (Zhang et al. 2024, Eqs. 4, 8, 10; ``core.ControlParams``)."""
+
+    kp: float = Field(0.5, gt=0)
+    """Follower position gain k_p on stress-weighted slot errors, 1/s^2."""
+    kv: float = Field(2.0, gt=0)
+    """Follower velocity gain k_v on stress-weighted slot velocity errors, 1/s."""
+    leader_kp: float = Field(1.0, gt=0)
+    """Leader position gain toward its slot, 1/s^2 (the paper has no leader law)."""
+    leader_kv: float = Field(2.0, gt=0)
+    """Leader velocity gain toward its slot velocity, 1/s."""
+    beta1: float = Field(30.0, ge=0)
+    """Obstacle repulsion gain beta_1, m/s^2 per unit mass: |F| = beta_1 (1/s - 1)^2 across the influence band."""
+    zeta1: float = Field(0.05, ge=0)
+    """Rotational force gain zeta_1: |F_rot| = zeta_1 |F_rep| (0 switches the rotational force off)."""
+    eta1: float = Field(1.0, gt=0)
+    """Rotational force range: active within eta_1 times the influence radius."""
+    rotation_rule: Literal["combined", "paper", "clockwise", "counterclockwise"] = "combined"
+    """How the rotational force picks its side (``core.apf``): ``combined`` escapes between overlapping obstacles."""
+    separation_gain: float = Field(30.0, ge=0)
+    """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
+
+
+class Limits(StrictModel):
+    """Safety limits; the station and the simulator enforce them, ``check`` tests the plan against them."""
+
+    max_speed_mps: float = Field(5.0, gt=0)
+    """Largest horizontal speed commanded to any vehicle, m/s."""
+    min_speed_mps: float = Field(0.0, ge=0)
+    """Smallest speed of a moving follower, m/s (the paper's v_min; 0 = none)."""
+    max_accel_mps2: float = Field(3.0, gt=0)
+    """Largest horizontal acceleration commanded, m/s^2."""
+    min_separation_m: float = Field(2.0, gt=0)
+    """Smallest allowed horizontal distance between two vehicles, metres (the separation force is unbounded there)."""
+    separation_influence_m: float | None = Field(None, gt=0)
+    """Distance below which two vehicles repel each other, metres; default: 3 x ``min_separation_m``."""
+    obstacle_margin_m: float = Field(1.0, ge=0)
+    """Extra clearance the leaders' planned path keeps outside every collision radius, metres."""
+    min_altitude_m: float = Field(2.0, ge=0)
+    """Lowest formation altitude above the origin, metres."""
+    max_altitude_m: float = Field(50.0, gt=0)
+    """Highest formation altitude above the origin, metres."""
+    stale_after_s: float = Field(1.0, gt=0)
+    """Telemetry older than this marks a vehicle stale, seconds."""
+    lost_after_s: float = Field(3.0, gt=0)
+    """Telemetry older than this marks a vehicle lost, seconds."""
+    low_battery_pct: float = Field(20.0, ge=0, le=100)
+    """Battery level that triggers the low-battery failsafe, percent."""
+    transition_s: float = Field(5.0, ge=0)
+    """Default duration of a formation change (shape, spacing or heading), seconds."""
+
+
+class ObstacleSpec(StrictModel):
+    """A vertical cylinder, placed by (north_m, east_m) or by (lat_deg, lon_deg); not both."""
+
+    north_m: float | None = None
+    """Centre, metres north of the origin."""
+    east_m: float | None = None
+    """Centre, metres east of the origin."""
+    lat_deg: float | None = Field(None, ge=-90, le=90)
+    """Centre latitude, degrees (converted around the mission origin)."""
+    lon_deg: float | None = Field(None, ge=-180, le=180)
+    """Centre longitude, degrees."""
+    collision_radius_m: float = Field(gt=0)
+    """Radius no vehicle may enter, metres (the paper's r_m)."""
+    influence_radius_m: float = Field(gt=0)
+    """Radius within which the obstacle repels, metres (the paper's R_m); larger than the collision radius."""
+
+    @model_validator(mode="after")
+    def _one_placement(self) -> ObstacleSpec:
+        local = self.north_m is not None and self.east_m is not None
+        geo = self.lat_deg is not None and self.lon_deg is not None
+        partial = [self.north_m, self.east_m, self.lat_deg, self.lon_deg].count(None) not in (2,)
+        if local == geo or partial:
+            raise PydanticCustomError(
+                "obstacle_placement", "give the centre once", {"expected": "north_m + east_m, or lat_deg + lon_deg"}
+            )
+        if self.influence_radius_m <= self.collision_radius_m:
+            raise PydanticCustomError(
+                "obstacle_radii",
+                "influence_radius_m ({r}) must exceed collision_radius_m ({c})",
+                {"r": self.influence_radius_m, "c": self.collision_radius_m, "expected": "influence > collision"},
+            )
+        return self
+
+
+class Geofence(StrictModel):
+    """Horizontal fence around the origin: a polygon or a circle (altitude bounds are in ``limits``)."""
+
+    polygon_ned_m: list[PointNE] | None = Field(None, min_length=3)
+    """Vertices (north_m, east_m) of a simple polygon, in order."""
+    circle_radius_m: float | None = Field(None, gt=0)
+    """Radius of a circle centred on the origin, metres."""
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> Geofence:
+        if (self.polygon_ned_m is None) == (self.circle_radius_m is None):
+            raise PydanticCustomError("geofence_kind", "give one fence", {"expected": "polygon_ned_m or circle_radius_m"})
+        return self
+
+
+class SimSetup(StrictModel):
+    """What ``--sim`` gives the emulator (sim_stub)."""
+
+    home: GeoPoint | None = None
+    """Home of the first vehicle; default: the mission origin, else PX4 SITL's default home."""
+    start_offsets_ne_m: list[PointNE] | None = None
+    """Start of each vehicle relative to ``home`` (north_m, east_m), one per fleet entry; default: a row."""
+    start_spacing_m: float = Field(4.0, gt=0)
+    """Spacing of the default row of start positions (eastwards), metres."""
+
+
+class Simulation(StrictModel):
+    """Settings of the offline (pure numpy) simulation, ``groundstation simulate``."""
+
+    dt_s: float = Field(0.05, gt=0, le=1)
+    """Integration step, seconds."""
+    duration_s: float | None = Field(None, gt=0)
+    """Simulated time, seconds; default: the mission's reference duration plus ``settle_s``."""
+    settle_s: float = Field(30.0, ge=0)
+    """Time simulated after the reference ends, when ``duration_s`` is not given, seconds."""
+    mass_kg: float = Field(1.0, gt=0)
+    """Mass of each vehicle m_i, kg: the control force is divided by it (Eq. 13)."""
+    initial_positions_ne_m: list[PointNE] | None = None
+    """Start of each vehicle (north_m, east_m), one per fleet entry; default: its slot at mission time 0."""
+    target_tolerance_m: float = Field(1.0, gt=0)
+    """A vehicle has reached the target once within this distance of its final slot, metres."""
+
+
+class TakeoffStep(StrictModel):
+    """Arm, take off and climb to the formation altitude."""
+
+    kind: Literal["takeoff"] = Field("takeoff", exclude=True)
+    """Step kind (set from the step's key)."""
+    altitude_m: float | None = Field(None, gt=0)
+    """Climb to this altitude above the origin, metres; default: the mission's ``altitude_m``."""
+
+
+class FormationStep(StrictModel):
+    """Change the formation's shape, spacing or heading, blending the slots smoothly over ``transition_s``."""
+
+    kind: Literal["formation"] = Field("formation", exclude=True)
+    """Step kind (set from the step's key)."""
+    shape: Shape
+    """``square``, ``triangle`` or ``line``."""
+    spacing_m: float | None = Field(None, gt=0)
+    """Nominal spacing, metres; default: the mission's ``spacing_m``."""
+    heading_deg: float | None = None
+    """Formation heading, degrees clockwise from north; turns the shorter way; default: unchanged (0 at start)."""
+    transition_s: float | None = Field(None, ge=0)
+    """Duration of the blend, seconds; default: ``limits.transition_s``."""
+    wait: bool = True
+    """Wait for the blend to finish before the next step; false = the next step starts at once."""
+
+
+class GotoStep(StrictModel):
+    """Move the formation centre along straight legs through the waypoints, starting where it is."""
+
+    kind: Literal["goto"] = Field("goto", exclude=True)
+    """Step kind (set from the step's key)."""
+    waypoints_ne_m: list[PointNE] = Field(min_length=1)
+    """Points (north_m, east_m) the formation centre passes through, in order."""
+    speed_mps: float = Field(gt=0)
+    """Speed of the formation centre along the path, m/s."""
+    corner_radius_m: float = Field(0.0, ge=0)
+    """Round each corner between two legs with an arc of this radius, metres (0 = sharp corners)."""
+    face_path: bool = False
+    """Turn the formation with the path, keeping its attitude relative to the direction of travel."""
+
+
+class HoldStep(StrictModel):
+    """Keep the formation where it is."""
+
+    kind: Literal["hold"] = Field("hold", exclude=True)
+    """Step kind (set from the step's key)."""
+    duration_s: float = Field(ge=0)
+    """How long, seconds."""
+
+
+class LandStep(StrictModel):
+    """Land every vehicle where it is."""
+
+    kind: Literal["land"] = Field("land", exclude=True)
+    """Step kind (set from the step's key)."""
+
+
+class RtlStep(StrictModel):
+    """Return every vehicle to its launch point and land."""
+
+    kind: Literal["rtl"] = Field("rtl", exclude=True)
+    """Step kind (set from the step's key)."""
+
+
+STEP_MODELS: dict[str, type[StrictModel]] = {
+    "takeoff": TakeoffStep,
+    "formation": FormationStep,
+    "goto": GotoStep,
+    "hold": HoldStep,
+    "land": LandStep,
+    "rtl": RtlStep,
+}
+_SCALAR_FIELD = {"takeoff": "altitude_m", "formation": "shape", "hold": "duration_s"}
+_STEP_NAMES = "one of: " + ", ".join(STEP_MODELS)
+
+
+def _normalise_step(raw: Any) -> Any:
+    """``"land"`` / ``{hold: 5}`` / ``{goto: {...}}`` -> a mapping with ``kind`` for the tagged union."""
+    if isinstance(raw, str):
+        kind, body = raw, None
+    elif isinstance(raw, dict) and len(raw) == 1:
+        ((kind, body),) = raw.items()
+    else:
+        raise PydanticCustomError(
+            "step_form", "a step is a name or a mapping with exactly one key", {"expected": _STEP_NAMES}
+        )
+    if kind not in STEP_MODELS:
+        raise PydanticCustomError("unknown_step", "unknown step '{kind}'", {"kind": kind, "expected": _STEP_NAMES})
+    if body is None:
+        body = {}
+    elif not isinstance(body, dict):
+        if kind not in _SCALAR_FIELD:
+            raise PydanticCustomError(
+                "step_value", "{kind} takes no value", {"kind": kind, "expected": f"just '{kind}'"}
+            )
+        body = {_SCALAR_FIELD[kind]: body}
+    return {"kind": kind, **body}
+
+
+Step = Annotated[
+    Union[tuple(Annotated[model, Tag(kind)] for kind, model in STEP_MODELS.items())],  # noqa: UP007
+    Discriminator(lambda v: v.get("kind") if isinstance(v, dict) else getattr(v, "kind", None)),
+    BeforeValidator(_normalise_step),
+]
+"""One mission step: TakeoffStep | FormationStep | GotoStep | HoldStep | LandStep | RtlStep."""
+
+
+class Mission(StrictModel):
+    """A whole mission file."""
+
+    name: str = Field(min_length=1)
+    """Short name, shown in the TUI and the logs."""
+    description: str = ""
+    """Free text for the operator."""
+    origin: GeoPoint | None = None
+    """Shared origin of the common NED frame; default: the first vehicle's home."""
+    altitude_m: float = Field(10.0, gt=0)
+    """Formation flight altitude above the origin, metres, up positive."""
+    spacing_m: float = Field(5.0, gt=0)
+    """Nominal formation spacing, metres."""
+    rate_hz: float = Field(20.0, ge=5, le=50)
+    """Control loop rate, Hz (5 to 50)."""
+    start_center_ne_m: PointNE = (0.0, 0.0)
+    """Formation centre (north_m, east_m) when the mission starts; the first goto leg starts here."""
+    fleet: list[Vehicle] = Field(min_length=1)
+    """The vehicles, in formation slot order; at least three leaders that span the plane."""
+    gains: Gains = Gains()
+    """Control gains."""
+    limits: Limits = Limits()
+    """Safety limits."""
+    obstacles: list[ObstacleSpec] = []
+    """Vertical cylinders to avoid."""
+    geofence: Geofence | None = None
+    """Horizontal fence the whole planned path must stay inside; default: none."""
+    sim: SimSetup = SimSetup()
+    """Emulator set-up used by ``--sim``."""
+    simulation: Simulation = Simulation()
+    """Offline simulation settings."""
+    steps: list[Step] = Field(min_length=1)
+    """What to do, in order."""
+
+    @property
+    def leader_indices(self) -> tuple[int, ...]:
+        """Slots (0-based fleet indices) of the leaders."""
+        return tuple(i for i, v in enumerate(self.fleet) if v.role is Role.LEADER)
