@@ -88,6 +88,20 @@ class Obstacle:
 
 
 @dataclass(frozen=True, slots=True)
+class MissionResult:
+    """How a mission run ended (``Station.wait_mission``)."""
+
+    ok: bool  # every step done
+    state: str  # "done", "aborted", "failed"
+    reason: str = ""  # why it ended ("all steps done", "vehicle 1 lost", ...)
+    duration_s: float = 0.0
+    steps_done: int = 0
+    steps_total: int = 0
+    min_separation_m: float | None = None  # smallest horizontal distance seen while flying in formation
+    max_formation_error_m: float | None = None  # largest max-slot-error seen after the first formation settled
+
+
+@dataclass(frozen=True, slots=True)
 class StationSnapshot:
     """Everything the operator's views need, in one consistent picture."""
 

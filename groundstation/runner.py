@@ -1,0 +1,137 @@
+"""Mission runner: walks a mission's steps with the station's own commands, as one owned background task.
+
+Discrete steps (takeoff, land, rtl) are station commands; reference steps (formation, goto, hold) are segments
+of the mission reference, which the control loop follows while mission time advances. Pausing freezes mission
+time (the formation holds its place); aborting or failing leaves the vehicles to the station (which holds them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Coroutine
+from typing import TYPE_CHECKING, Any
+
+from groundstation.errors import GroundStationError
+from groundstation.mission.schema import LandStep, Mission, RtlStep, TakeoffStep
+from groundstation.state import MissionResult
+
+if TYPE_CHECKING:
+    from groundstation.station import Station
+
+LANDED_TIMEOUT_S = 60.0
+RUNNING = ("running", "paused")
+
+
+def step_text(step: Any) -> str:
+    """Human text of one step: ``takeoff 5 m``, ``formation triangle``, ``goto 2 waypoints``, ``hold 5 s``."""
+    if isinstance(step, TakeoffStep):
+        return "takeoff" + (f" {step.altitude_m:g} m" if step.altitude_m else "")
+    kind = step.kind
+    if kind == "formation":
+        return f"formation {step.shape}"
+    if kind == "goto":
+        return f"goto {len(step.waypoints_ne_m)} waypoint{'s' if len(step.waypoints_ne_m) > 1 else ''}"
+    if kind == "hold":
+        return f"hold {step.duration_s:g} s"
+    return kind
+
+
+class MissionRunner:
+    """State ``idle`` -> ``running`` <-> ``paused`` -> ``done`` | ``aborted`` | ``failed``."""
+
+    def __init__(self, station: Station, mission: Mission) -> None:
+        self._station = station
+        self._mission = mission
+        self.state = "idle"
+        self.step_text = ""
+        self.reason = ""
+        self._task: asyncio.Task[None] | None = None
+        self._started_s: float | None = None
+        self._ended_s: float | None = None
+        self._steps_done = 0
+        self._in_reference = False
+
+    @property
+    def advancing(self) -> bool:
+        """Mission time runs: the mission is running (not paused) inside a reference step."""
+        return self.state == "running" and self._in_reference
+
+    def check(self, command: str) -> str | None:
+        if command == "mission_run":
+            return "mission already running" if self.state in RUNNING else None
+        if command == "mission_pause":
+            return None if self.state == "running" else "mission not running"
+        if command == "mission_resume":
+            return None if self.state == "paused" else "mission not paused"
+        if command == "mission_abort":
+            return None if self.state in RUNNING else "no mission running"
+        return f"unknown command {command!r}"
+
+    def start(self, spawn: Callable[[Coroutine[Any, Any, None], str], asyncio.Task[Any]]) -> None:
+        self.state, self.reason, self._steps_done = "running", "", 0
+        self._started_s, self._ended_s = self._station.clock(), None
+        self._task = spawn(self._run(), "mission")
+
+    def pause(self) -> None:
+        self.state = "paused"
+
+    def resume(self) -> None:
+        self.state = "running"
+
+    async def cancel(self, reason: str = "aborted", *, state: str = "aborted") -> None:
+        """End a running mission (no-op when none runs, or when called from the mission itself)."""
+        task = self._task
+        if self.state not in RUNNING or task is None:
+            return
+        self._finish(state, reason)
+        if task is not asyncio.current_task():
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+
+    async def wait(self) -> MissionResult:
+        """Wait for the mission to end; its result (also when it was aborted or failed)."""
+        if self._task is None:
+            raise GroundStationError("no mission was started")
+        await asyncio.gather(self._task, return_exceptions=True)
+        return self.result()
+
+    def result(self) -> MissionResult:
+        end = self._ended_s if self._ended_s is not None else self._station.clock()
+        return MissionResult(
+            ok=self.state == "done",
+            state=self.state,
+            reason=self.reason,
+            duration_s=end - (self._started_s or end),
+            steps_done=self._steps_done,
+            steps_total=len(self._mission.steps),
+        )
+
+    def _finish(self, state: str, reason: str) -> None:
+        if self.state in RUNNING:
+            self.state, self.reason, self._ended_s = state, reason, self._station.clock()
+            self._in_reference = False
+
+    async def _run(self) -> None:
+        station = self._station
+        try:
+            for index, step in enumerate(self._mission.steps):
+                while self.state == "paused":
+                    await asyncio.sleep(0.05)
+                self.step_text = f"{index + 1}/{len(self._mission.steps)} {step_text(step)}"
+                if isinstance(step, TakeoffStep):
+                    await station.mission_takeoff(step.altitude_m)
+                elif isinstance(step, (LandStep, RtlStep)):
+                    await station.mission_land(rtl=isinstance(step, RtlStep), timeout_s=LANDED_TIMEOUT_S)
+                else:
+                    await station.ensure_formation()
+                    self._in_reference = True
+                    await station.wait_reference_step(index, lambda: self.state)
+                    self._in_reference = False
+                self._steps_done = index + 1
+            self._finish("done", "all steps done")
+        except GroundStationError as exc:
+            self._finish("failed", str(exc))
+            await station.mission_failed(str(exc))
+        finally:
+            self._in_reference = False
+            self.step_text = "" if self.state == "done" else self.step_text

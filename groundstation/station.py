@@ -1,0 +1,606 @@
+"""The engine: fleet link + fixed-rate formation loop + mission runner + failsafes, all tasks owned here.
+
+Callers (CLI, TUI, tests) only call the commands below and read :meth:`Station.snapshot`; no control logic lives
+in them. Every command either succeeds or raises :class:`CommandRefused`, and emits an :class:`Event` either way.
+
+Each tick (:meth:`Station._tick`, synchronous, never awaits a vehicle): one snapshot of the cached telemetry,
+link failsafes, then -- while flying in formation -- the guidance step (mission reference + pure core) gives NED
+velocity setpoints, the station failsafes zero or drop some of them, and they go out with the link's nowait send.
+A watchdog thread stops everyone if the ticks stop (see :mod:`groundstation.loop`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import time
+from collections.abc import Awaitable, Callable, Iterable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
+from groundstation.failsafe import FailsafeAction, FailsafeMonitor
+from groundstation.flightlog import FlightLogWriter
+from groundstation.guidance import Guidance
+from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
+from groundstation.loop import FixedRateLoop, Tick, Watchdog
+from groundstation.mission.convert import geodetic_origin
+from groundstation.mission.schema import Mission
+from groundstation.runner import RUNNING, MissionRunner
+from groundstation.state import (
+    Event,
+    LinkStatus,
+    MissionResult,
+    Role,
+    StationSnapshot,
+    VehicleSnapshot,
+)
+
+__all__ = ["Station", "MissionResult", "COMMANDS"]
+
+COMMANDS = (
+    "connect", "arm", "takeoff", "formation_start", "formation_stop", "set_formation", "hold", "land", "rtl",
+    "kill", "mission_run", "mission_pause", "mission_resume", "mission_abort",
+)  # fmt: skip
+EVENT_HISTORY = 200
+WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
+WATCHDOG_MIN_S = 0.2
+TAKEOFF_TIMEOUT_S = 30.0
+
+
+class Station:
+    """The engine: fleet link + fixed-rate formation loop + mission runner + failsafes; all tasks owned by it."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        log_path: Path | None = None,
+        on_event: Callable[[Event], None] | None = None,
+    ) -> None:
+        self.mission = mission
+        self._clock = clock
+        self._log_path = log_path
+        self._on_event = on_event
+        self._ids: list[int] = [v.system_id for v in mission.fleet]
+        self._leaders: set[int] = {self._ids[i] for i in mission.leader_indices}
+        self._specs = [VehicleLinkSpec(v.system_id, v.connection) for v in mission.fleet]
+        self._events: collections.deque[Event] = collections.deque(maxlen=EVENT_HISTORY)
+        self._link: FleetLink | None = None
+        self._log: FlightLogWriter | None = None
+        self._connected = False
+        self._guidance = Guidance(mission)
+        self._failsafe = FailsafeMonitor(mission, self._ids, self._leaders)
+        self._loop = FixedRateLoop(self._tick, rate_hz=mission.rate_hz, clock=clock)
+        timeout = max(WATCHDOG_MIN_S, WATCHDOG_TICKS * self._loop.period_s)
+        self._watchdog = Watchdog(lambda: self._loop.last_tick_end_s, self._on_stall, timeout_s=timeout, clock=clock)
+        self._watchdog.enabled = False
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._formation_active = False
+        self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
+        self._setpoints_sent = asyncio.Event()
+        self._stall_pending: float | None = None  # clock() of a watchdog stop not yet reported by the loop
+        self._runner = MissionRunner(self, mission)
+        self._telemetry: dict[int, VehicleTelemetry] = {}
+        self._last_tick_s: float | None = None
+        self._max_formation_error_m: float | None = None
+        self._snapshot = self._build_snapshot(self._clock(), None)
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+
+    async def __aenter__(self) -> Station:
+        self._link = FleetLink(self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record)
+        await self._link.__aenter__()
+        if self._log_path is not None:
+            self._log = FlightLogWriter(self._log_path)
+            self._log.header(
+                mission=self.mission.name,
+                fleet=self._ids,
+                obstacles=self._guidance.obstacles,
+                geofence_ned_m=self._failsafe.fence_polygon_ne,
+                geofence_radius_m=self._failsafe.fence_radius_m,
+                min_separation_m=self.mission.limits.min_separation_m,
+            )
+        self._spawn(self._loop.run(), "control loop")
+        self._watchdog.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        """Stop the mission, bring vehicles in offboard into HOLD, stop the loop, close the link and the log."""
+        try:
+            await self._runner.cancel()
+            if self._connected:
+                await self._stop_streaming_into_hold("station closing")
+        finally:
+            self._watchdog.close()
+            self._loop.stop()
+            for task in list(self._tasks):
+                task.cancel()
+            await asyncio.gather(*self._tasks, return_exceptions=True)
+            if self._link is not None:
+                await self._link.__aexit__(None, None, None)
+            if self._log is not None:
+                self._log.close()
+
+    def _spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task[Any]:
+        """Start an owned task; its failure becomes an error Event, never a silent loss."""
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+
+        def done(t: asyncio.Task[Any]) -> None:
+            self._tasks.discard(t)
+            if not t.cancelled() and t.exception() is not None:
+                self._emit("info", f"{what} failed: {t.exception()}", level="error")
+
+        task.add_done_callback(done)
+        return task
+
+    # -- read side -----------------------------------------------------------------------------------------
+
+    @property
+    def system_ids(self) -> list[int]:
+        return list(self._ids)
+
+    @property
+    def link(self) -> FleetLink:
+        if self._link is None:
+            raise GroundStationError("station not entered (use `async with Station(...)`)")
+        return self._link
+
+    def snapshot(self) -> StationSnapshot:
+        """Cheap, immutable picture of the whole station (rebuilt every tick, events appended)."""
+        return replace(self._snapshot, events=tuple(self._events), loop=self._loop.statistics(),
+                       mission_step=self._runner.step_text, mission_state=self._runner.state)  # fmt: skip
+
+    def check(self, command: str, system_id: int | None = None) -> str | None:
+        """None when ``command`` applies now, else the reason it does not."""
+        if command not in COMMANDS:
+            return f"unknown command {command!r}"
+        if system_id is not None and system_id not in self._ids:
+            return f"no vehicle {system_id} in this mission"
+        if command == "connect":
+            return "already connected" if self._connected else None
+        if not self._connected:
+            return "not connected"
+        if command.startswith("mission_"):
+            return self._runner.check(command)
+        ids = self._targets(system_id)
+        tel = {i: self._telemetry.get(i) for i in ids}
+        lost = [i for i in ids if self._failsafe.status(i) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]
+        if lost and command != "kill":
+            return f"vehicle {lost[0]} lost"
+        if command == "arm":
+            todo = [i for i in ids if not tel[i].armed]
+            return None if todo else ("all vehicles armed" if system_id is None else f"vehicle {system_id} armed")
+        if command == "takeoff":
+            return _first(ids, lambda i: not tel[i].armed, "not armed") or _first(
+                ids, lambda i: tel[i].in_air, "already in air"
+            )
+        if command == "formation_start":
+            if self._formation_active:
+                return "already flying in formation"
+            return _first(self._ids, lambda i: not self._telemetry[i].in_air, "not in air")
+        if command == "formation_stop":
+            return None if self._formation_active else "not flying in formation"
+        if command == "set_formation":
+            return "mission running: its steps set the formation" if self._runner.state in RUNNING else None
+        if command in ("hold", "land", "rtl"):
+            return _first(ids, lambda i: not tel[i].in_air, "not in air") if system_id is not None else (
+                None if any(t.in_air for t in tel.values()) else "no vehicle in air"
+            )
+        if command == "kill":
+            return _first(ids, lambda i: not tel[i].armed, "not armed") if system_id is not None else None
+        return None
+
+    # -- commands ------------------------------------------------------------------------------------------
+
+    async def connect(self, timeout_s: float = 15.0) -> None:
+        self._refuse_unless("connect", None)
+        try:
+            await self.link.connect(timeout_s=timeout_s)
+        except LinkError as exc:
+            self._emit("link", str(exc), level="error")
+            raise CommandRefused(str(exc), command="connect") from exc
+        self._connected = True
+        self._telemetry = self.link.all_telemetry()
+        self._guidance.set_origin(self.link.origin)
+        self._emit("command", f"connected to {len(self._ids)} vehicles")
+
+    async def arm(self, system_id: int | None = None) -> None:
+        """Arm one vehicle or (None) all of them, concurrently."""
+        await self._each("arm", system_id, self.link.arm)
+
+    async def takeoff(self, system_id: int | None = None, altitude_m: float | None = None) -> None:
+        """Take off to ``altitude_m`` (default: the mission altitude) and return once there."""
+        altitude = self.mission.altitude_m if altitude_m is None else altitude_m
+
+        async def one(sid: int) -> None:
+            await self.link.takeoff(sid, altitude)
+            await self.link.wait_until(
+                lambda t: t.in_air and t.pos_ned_m is not None and -t.pos_ned_m[2] >= altitude - 0.5,
+                sid,
+                TAKEOFF_TIMEOUT_S,
+                f"reach {altitude:g} m",
+            )
+
+        await self._each("takeoff", system_id, one, done=f"at {altitude:g} m")
+
+    async def start_formation(self) -> None:
+        """Stream formation setpoints, then switch every vehicle to OFFBOARD (confirmed from telemetry)."""
+        self._refuse_unless("formation_start", None)
+        await self._start_formation(mission=False)
+
+    async def _start_formation(self, *, mission: bool) -> None:
+        self._guidance.begin(self._positions(), self._velocities(), mission=mission)
+        self._failsafe.reset()
+        self._streaming = set(self._ids)
+        self._setpoints_sent.clear()
+        self._formation_active = True
+        self._watchdog.enabled = True
+        try:
+            await asyncio.wait_for(self._setpoints_sent.wait(), timeout=2.0)
+            await self._each("formation_start", None, self.link.start_offboard, checked=True,
+                             done=f"flying in {self._guidance.formation_name} formation")  # fmt: skip
+        except (CommandRefused, TimeoutError) as exc:
+            await self._stop_streaming_into_hold("formation not started")
+            if isinstance(exc, TimeoutError):
+                self._refuse("formation_start", None, "the control loop sent no setpoint within 2 s")
+            raise
+
+    async def stop_formation(self) -> None:
+        """Stop streaming setpoints; every vehicle goes to HOLD where it is."""
+        self._refuse_unless("formation_stop", None)
+        await self._runner.cancel("operator stopped the formation")
+        await self._stop_streaming_into_hold("operator stopped the formation")
+
+    async def set_formation(
+        self, shape: str, spacing_m: float | None = None, heading_deg: float | None = None
+    ) -> None:
+        """Switch shape (square, triangle, line); in flight the slots move smoothly over the transition time."""
+        self._refuse_unless("set_formation", None)
+        try:
+            self._guidance.set_formation(shape, spacing_m, heading_deg)
+        except FormationError as exc:
+            self._refuse("set_formation", None, str(exc))
+        g = self._guidance
+        self._emit("formation", f"formation -> {g.formation_name}, {g.spacing_m:g} m, heading {g.heading_deg:g} deg")
+
+    async def hold(self, system_id: int | None = None) -> None:
+        await self._leave_formation("hold", system_id, self.link.hold)
+
+    async def land(self, system_id: int | None = None) -> None:
+        await self._leave_formation("land", system_id, self.link.land)
+
+    async def rtl(self, system_id: int | None = None) -> None:
+        await self._leave_formation("rtl", system_id, self.link.return_to_launch)
+
+    async def kill(self, system_id: int | None = None) -> None:
+        """Disarm at once, even in the air (the TUI asks twice)."""
+        await self._leave_formation("kill", system_id, self.link.kill)
+
+    async def run_mission(self) -> None:
+        """Run the mission's steps as an owned background task; progress in :meth:`snapshot`."""
+        self._refuse_unless("mission_run", None)
+        self._runner.start(self._spawn)
+        self._emit("mission", f"mission {self.mission.name!r} started")
+
+    async def pause_mission(self) -> None:
+        self._refuse_unless("mission_pause", None)
+        self._runner.pause()
+        self._emit("mission", "mission paused: formation holds its place")
+
+    async def resume_mission(self) -> None:
+        self._refuse_unless("mission_resume", None)
+        self._runner.resume()
+        self._emit("mission", "mission resumed")
+
+    async def abort_mission(self) -> None:
+        """Stop the mission; every vehicle holds."""
+        self._refuse_unless("mission_abort", None)
+        await self._runner.cancel("aborted by operator")
+        await self._stop_streaming_into_hold("mission aborted")
+        self._emit("mission", "mission aborted: all vehicles in hold", level="warning")
+
+    async def wait_mission(self) -> MissionResult:
+        """Wait for the mission to end; how it ended, with the separation and formation error seen."""
+        await self._runner.wait()
+        return self.mission_result()
+
+    # -- command helpers -----------------------------------------------------------------------------------
+
+    def _targets(self, system_id: int | None) -> list[int]:
+        return list(self._ids) if system_id is None else [system_id]
+
+    def _refuse(self, command: str, system_id: int | None, reason: str) -> None:
+        who = f"vehicle {system_id}: " if system_id is not None else ""
+        self._emit("refused", f"{who}{command} refused: {reason}", system_id=system_id, level="warning")
+        raise CommandRefused(reason, system_id=system_id, command=command)
+
+    def _refuse_unless(self, command: str, system_id: int | None) -> None:
+        reason = self.check(command, system_id)
+        if reason is not None:
+            self._refuse(command, system_id, reason)
+
+    async def _each(
+        self,
+        command: str,
+        system_id: int | None,
+        action: Callable[[int], Awaitable[None]],
+        *,
+        checked: bool = False,
+        done: str = "",
+    ) -> None:
+        """Run ``action`` on the target vehicles concurrently; one Event per failure; raise on the first."""
+        if not checked:
+            self._refuse_unless(command, system_id)
+        ids = self._targets(system_id)
+        results = await self.link.for_all(action, ids)
+        failures = {i: e for i, e in results.items() if e is not None}
+        for sid, exc in failures.items():
+            reason = exc.reason if isinstance(exc, CommandRefused) else str(exc)
+            self._emit("refused", f"vehicle {sid}: {command} failed: {reason}", system_id=sid, level="error")
+        if failures:
+            sid, exc = next(iter(sorted(failures.items())))
+            raise CommandRefused(exc.reason if isinstance(exc, CommandRefused) else str(exc),
+                                 system_id=sid, command=command)  # fmt: skip
+        who = "all vehicles" if system_id is None else f"vehicle {system_id}"
+        self._emit("command", f"{command}: {who} ok" + (f", {done}" if done else ""), system_id=system_id)
+
+    async def _leave_formation(
+        self, command: str, system_id: int | None, action: Callable[[int], Awaitable[None]]
+    ) -> None:
+        """hold/land/rtl/kill: the vehicle leaves the formation first; a leader leaving stops everyone."""
+        self._refuse_unless(command, system_id)
+        if system_id is None or system_id in self._leaders:
+            if self._formation_active:
+                self._streaming.clear()
+                self._formation_active = False
+                self._watchdog.enabled = False
+                await self._runner.cancel(f"operator {command}")
+            if system_id is not None:
+                await self._hold_all(exclude=system_id, reason=f"leader {system_id} left the formation ({command})")
+        else:
+            self._streaming.discard(system_id)
+        await self._each(command, system_id, action, checked=True)
+
+    async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
+        ids = [i for i in self._ids if i != exclude and self._telemetry.get(i) and self._telemetry[i].in_air]
+        results = await self.link.for_all(self.link.hold, ids)
+        bad = [i for i, e in results.items() if e is not None]
+        self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else ""),
+                   level="warning")  # fmt: skip
+
+    async def _stop_streaming_into_hold(self, reason: str) -> None:
+        """Formation off; every vehicle that is in OFFBOARD goes to HOLD. Never leaves stale setpoints."""
+        self._formation_active = False
+        self._watchdog.enabled = False
+        streaming, self._streaming = self._streaming, set()
+        ids = [i for i in self._ids if i in streaming or self._telemetry.get(i, None) is not None
+               and self._telemetry[i].flight_mode == "OFFBOARD"]  # fmt: skip
+        if not ids:
+            return
+        results = await self.link.for_all(self.link.stop_offboard, ids)
+        bad = sorted(i for i, e in results.items() if e is not None)
+        if bad:
+            await self.link.for_all(self.link.hold, bad)
+        self._emit("command", f"{reason}: vehicles {', '.join(map(str, ids))} stopped into hold")
+
+    # -- the tick ------------------------------------------------------------------------------------------
+
+    def _positions(self) -> np.ndarray:
+        """(N, 3) common NED positions in slot order; NaN rows where unknown."""
+        return np.array(
+            [t.pos_ned_m if (t := self._telemetry.get(i)) and t.pos_ned_m is not None else [np.nan] * 3
+             for i in self._ids], dtype=float)  # fmt: skip
+
+    def _velocities(self) -> np.ndarray:
+        return np.array(
+            [t.vel_ned_mps if (t := self._telemetry.get(i)) and t.vel_ned_mps is not None else [np.nan] * 3
+             for i in self._ids], dtype=float)  # fmt: skip
+
+    def _tick(self, tick: Tick) -> None:
+        now = self._clock()
+        dt = tick.period_s if self._last_tick_s is None else min(now - self._last_tick_s, 5 * tick.period_s)
+        self._last_tick_s = now
+        if self._connected:
+            self._telemetry = self.link.all_telemetry()
+        if self._stall_pending is not None:
+            self._report_stall(now)
+        pos, vel = self._positions(), self._velocities()
+        actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active)
+        out = None
+        if self._formation_active:
+            active = np.array([i in self._streaming for i in self._ids])
+            out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing)
+            cmd = out.vel_ned_mps.copy()
+            actions += self._failsafe.restrict(cmd, pos, vel, self._streaming)
+            for action in actions:  # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last)
+                if action.kind == "hold_all":
+                    cmd[:] = 0.0
+                elif action.kind != "note":
+                    cmd[self._ids.index(action.system_id)] = 0.0
+            for k, sid in enumerate(self._ids):
+                if sid in self._streaming:
+                    self.link.send_velocity_ned_nowait(sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k]))
+            if self._streaming:
+                self._setpoints_sent.set()
+            self._track_formation_error(out.slot_error_m, active)
+        for action in actions:
+            self._apply_failsafe(action)
+        self._snapshot = self._build_snapshot(now, out)
+        if self._log is not None:
+            self._log.tick(
+                now,
+                ids=self._ids,
+                pos_ned_m=pos,
+                vel_ned_mps=vel,
+                cmd_ned_mps=None if out is None else cmd,
+                slots_ned_m=self._snapshot.slots_ned_m,
+                formation=self._snapshot.formation,
+                streaming=sorted(self._streaming),
+                min_separation_m=self._snapshot.min_separation_m,
+                formation_error_m=self._snapshot.formation_error_m,
+                lateness_s=tick.lateness_s,
+            )
+
+    def _track_formation_error(self, slot_error_m: np.ndarray, active: np.ndarray) -> None:
+        """Largest formation error seen while the mission holds a settled formation (not during transitions)."""
+        if not self._runner.advancing:
+            return
+        err = _max_finite(slot_error_m[active])
+        if err is not None and self._guidance.settled():
+            self._max_formation_error_m = max(err, self._max_formation_error_m or 0.0)
+
+    def _apply_failsafe(self, action: FailsafeAction) -> None:
+        """Turn one failsafe decision into an Event and (owned, background) vehicle commands."""
+        self._emit("failsafe", action.text, system_id=action.system_id, level=action.level)
+        sid = action.system_id
+        if action.kind == "drop" and sid is not None:  # leaves the formation, the others go on
+            self._streaming.discard(sid)
+        elif action.kind == "hold_vehicle" and sid is not None:
+            self._streaming.discard(sid)
+            self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
+        elif action.kind == "land_vehicle" and sid is not None:
+            self._streaming.discard(sid)
+            self._spawn(self.link.land(sid), f"land vehicle {sid}")
+        elif action.kind == "hold_all" and self._formation_active:
+            self._formation_active = False  # no more setpoints from the next tick on
+            self._spawn(self._failsafe_hold_all(action.text), "hold all")
+
+    async def _failsafe_hold_all(self, reason: str) -> None:
+        await self._runner.cancel(reason, state="failed")
+        await self._stop_streaming_into_hold(reason)
+        await self._hold_all(reason=reason)
+
+    def _on_stall(self) -> None:
+        """Watchdog thread: the loop stopped ticking. Zero velocity and HOLD from this thread; reported later."""
+        self._stall_pending = self._clock()
+        self.link.halt_from_thread(sorted(self._streaming))
+
+    def _report_stall(self, now: float) -> None:
+        since = self._stall_pending or now
+        self._stall_pending = None
+        if self._formation_active:
+            self._formation_active = False
+            self._watchdog.enabled = False
+            self._streaming.clear()
+            self._spawn(self._runner.cancel("control loop stalled", state="failed"), "stop mission")
+        self._emit("failsafe", f"control loop stalled {now - since:.2f} s: all vehicles were commanded to hold",
+                   level="error")  # fmt: skip
+
+    # -- mission runner hooks ------------------------------------------------------------------------------
+
+    def clock(self) -> float:
+        return self._clock()
+
+    async def mission_takeoff(self, altitude_m: float | None) -> None:
+        """Arm whoever is not armed, take off all (to ``altitude_m`` or the mission altitude)."""
+        if any(not self._telemetry[i].armed for i in self._ids):
+            await self._each("arm", None, self._arm_if_needed, checked=True)
+        await self.takeoff(None, altitude_m)
+
+    async def _arm_if_needed(self, system_id: int) -> None:
+        if not self.link.telemetry(system_id).armed:
+            await self.link.arm(system_id)
+
+    async def ensure_formation(self) -> None:
+        """Reference steps need the formation flying: start it on the mission reference if it is not."""
+        if not self._formation_active:
+            reason = self.check("formation_start")
+            if reason is not None:
+                raise CommandRefused(reason, command="formation_start")
+            await self._start_formation(mission=True)
+
+    async def wait_reference_step(self, index: int, state: Callable[[], str]) -> None:
+        """Until mission time passes the end of step ``index`` (mission time runs only while not paused)."""
+        while not self._guidance.step_done(index):
+            if not self._formation_active and state() in ("running", "paused"):
+                raise CommandRefused("the formation stopped", command="mission")
+            await asyncio.sleep(self._loop.period_s)
+
+    async def mission_land(self, *, rtl: bool, timeout_s: float) -> None:
+        """Land (or RTL) everyone and wait until all are on the ground and disarmed."""
+        await self._leave_formation("rtl" if rtl else "land", None,
+                                    self.link.return_to_launch if rtl else self.link.land)  # fmt: skip
+        await self._each("landed", None, lambda sid: self.link.wait_until(
+            lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
+
+    async def mission_failed(self, reason: str) -> None:
+        """The mission could not go on: whoever is in the air holds."""
+        self._emit("mission", f"mission failed: {reason}", level="error")
+        if self._formation_active:
+            await self._stop_streaming_into_hold("mission failed")
+
+    def mission_result(self) -> MissionResult:
+        return replace(self._runner.result(), min_separation_m=self._failsafe.min_separation_seen_m,
+                       max_formation_error_m=self._max_formation_error_m)  # fmt: skip
+
+    # -- events and snapshots ------------------------------------------------------------------------------
+
+    def _emit(self, kind: str, text: str, *, system_id: int | None = None, level: str = "info") -> None:
+        self._record(Event(self._clock(), kind, text, system_id=system_id, level=level))
+
+    def _record(self, event: Event) -> None:
+        self._events.append(event)
+        if self._log is not None:
+            self._log.event(event)
+        if self._on_event is not None:
+            with contextlib.suppress(Exception):
+                self._on_event(event)
+
+    def _build_snapshot(self, now: float, out: Any) -> StationSnapshot:
+        slot_err = out.slot_error_m if out is not None else None
+        vehicles = tuple(self._vehicle_snapshot(now, k, sid, slot_err) for k, sid in enumerate(self._ids))
+        g = self._guidance
+        return StationSnapshot(
+            time_s=now,
+            vehicles=vehicles,
+            formation=g.formation_name,
+            formation_active=self._formation_active,
+            spacing_m=g.spacing_m,
+            heading_deg=g.heading_deg,
+            slots_ned_m=g.slots_ne_tuple(),
+            leader_path_ned_m=g.path_ne_tuple(),
+            obstacles=g.obstacles,
+            geofence_ned_m=self._failsafe.fence_polygon_ne,
+            geofence_radius_m=self._failsafe.fence_radius_m,
+            min_separation_m=self._failsafe.min_separation_now_m,
+            formation_error_m=None if slot_err is None else _max_finite(slot_err),
+        )
+
+    def _vehicle_snapshot(self, now: float, k: int, sid: int, slot_err: np.ndarray | None) -> VehicleSnapshot:
+        role = Role.LEADER if sid in self._leaders else Role.FOLLOWER
+        t = self._telemetry.get(sid)
+        if t is None:
+            return VehicleSnapshot(system_id=sid, role=role, slot=k)
+        pos = None if t.pos_ned_m is None else tuple(float(x) for x in t.pos_ned_m)
+        err = None if slot_err is None or not np.isfinite(slot_err[k]) else float(slot_err[k])
+        return VehicleSnapshot(
+            system_id=sid, role=role, slot=k, link=self._failsafe.status(sid), link_age_s=t.link_age_s(now),
+            flight_mode=t.flight_mode, armed=t.armed, landed_state=t.landed_state, in_air=t.in_air,
+            health_ok=t.health_ok, health_detail=t.health_detail, battery_pct=t.battery_pct, gps_fix=t.gps_fix,
+            gps_satellites=t.gps_satellites, pos_ned_m=pos,
+            vel_ned_mps=None if t.vel_ned_mps is None else tuple(float(x) for x in t.vel_ned_mps),
+            yaw_deg=t.yaw_deg, altitude_m=None if pos is None else -pos[2], slot_error_m=err,
+            setpoint_age_s=self.link.setpoint_age_s(sid) if sid in self._streaming else None,
+            last_status_text=t.last_status_text,
+        )  # fmt: skip
+
+
+def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | None:
+    """"vehicle N <what>" for the first vehicle where ``bad`` holds, else None."""
+    for i in ids:
+        if bad(i):
+            return f"vehicle {i} {what}"
+    return None
+
+
+def _max_finite(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
+
