@@ -26,7 +26,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
-from groundstation.link.telemetry import VehicleCache, VehicleTelemetry, start_streams
+from groundstation.link.telemetry import NO_HEALTH_REPORT, VehicleCache, VehicleTelemetry, start_streams
 from groundstation.link.urls import ConnectionUrl, check_port_free, parse_connection
 from groundstation.state import Event
 
@@ -105,7 +105,6 @@ class FleetLink:
                     )
                 ports[url.listen_port] = spec.system_id
             self._vehicles[spec.system_id] = _Vehicle(spec, url, VehicleCache(spec.system_id, clock))
-            self._vehicles[spec.system_id].cache.connected = False
         self._first_id = specs[0].system_id
         self._origin = origin
         self._clock = clock
@@ -128,10 +127,13 @@ class FleetLink:
         try:
             for vehicle in self._vehicles.values():
                 check_port_free(vehicle.url)
+            for vehicle in self._vehicles.values():
                 try:
                     await self._mavsdk.add_any_connection(vehicle.url.mavsdk_url)
                 except MavsdkConnectionError as exc:
-                    raise LinkError(f"vehicle {vehicle.spec.system_id}: cannot open {vehicle.url.mavsdk_url}: {exc}") from exc
+                    raise LinkError(
+                        f"vehicle {vehicle.spec.system_id}: cannot open {vehicle.url.mavsdk_url}: {exc}"
+                    ) from exc
             self._tasks.append(asyncio.create_task(self._watch_new_systems(), name="fleet-discovery"))
         except BaseException:
             await self.__aexit__(None, None, None)
@@ -181,17 +183,18 @@ class FleetLink:
             except TimeoutError:
                 pass
         await asyncio.gather(*(self._set_rates(v) for v in self._vehicles.values()))
+        everyone = list(self._vehicles)
+        await self._wait_all(everyone, lambda t: t.health_detail != NO_HEALTH_REPORT, deadline, "sent no state")
         if self._origin is None:
-            await self._wait_all(
-                [self._first_id], lambda t: t.home is not None, deadline, "a home position for the shared origin"
-            )
+            first = [self._first_id]
+            await self._wait_all(first, lambda t: t.home is not None, deadline, "sent no home position (origin)")
             home = self.telemetry(self._first_id).home
             assert home is not None
             self._origin = GeodeticOrigin(*home)
         for vehicle in self._vehicles.values():
             vehicle.cache.set_origin(self._origin)
         if require_healthy:
-            await self._wait_all(list(self._vehicles), lambda t: t.health_ok, deadline, "healthy")
+            await self._wait_all(everyone, lambda t: t.health_ok, deadline, "not healthy")
 
     @property
     def origin(self) -> GeodeticOrigin | None:
@@ -339,6 +342,26 @@ class FleetLink:
                 self._send_setpoints(vehicle, plugins.offboard), name=f"setpoints-{system_id}"
             )
 
+    def halt_from_thread(self, system_ids: Sequence[int]) -> None:
+        """Zero velocity, then HOLD, for each vehicle, through MAVSDK's blocking API on the CALLING thread.
+
+        For the station's watchdog thread: it never touches the asyncio loop (which may be the thing that is
+        stuck). Errors are swallowed: this is the last resort, and each vehicle is tried regardless.
+        """
+        bound = [v for sid in system_ids if (v := self._vehicles.get(sid)) is not None and v.plugins is not None]
+        for vehicle in bound:
+            vehicle.pending_setpoint = None
+            yaw = vehicle.last_setpoint.yaw_deg if vehicle.last_setpoint is not None else 0.0
+            try:  # the asyncio wrappers keep their blocking plugin in ``_plugin`` (mavsdk 4.1)
+                vehicle.plugins.offboard._plugin.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, yaw))
+            except MavsdkError:
+                pass
+        for vehicle in bound:
+            try:
+                vehicle.plugins.action._plugin.hold()
+            except MavsdkError:
+                pass
+
     def setpoint_age_s(self, system_id: int) -> float:
         """Seconds since MAVSDK last accepted a setpoint for this vehicle (inf if never)."""
         return self._clock() - self._vehicle(system_id).setpoint_time_s
@@ -471,16 +494,15 @@ class FleetLink:
                 raise result
 
     async def _wait_all(
-        self, system_ids: list[int], predicate: Callable[[VehicleTelemetry], bool], deadline: float, what: str
+        self, system_ids: list[int], predicate: Callable[[VehicleTelemetry], bool], deadline: float, failure: str
     ) -> None:
+        """Wait for ``predicate`` on all ``system_ids`` until ``deadline`` (loop time); LinkError naming laggards."""
         remaining = max(0.0, deadline - asyncio.get_running_loop().time())
-        failures = await self.for_all(lambda sid: self._wait(predicate, sid, remaining, what, what), system_ids)
+        failures = await self.for_all(lambda sid: self._wait(predicate, sid, remaining, failure, "connect"), system_ids)
         failed = [sid for sid, error in failures.items() if error is not None]
         if failed:
-            details = "; ".join(
-                f"{sid}: {self.telemetry(sid).health_detail or failures[sid]}" for sid in failed
-            )
-            raise LinkError(f"{_plural('vehicle', failed)} not {what} in time ({details})")
+            details = "; ".join(f"{sid}: {self.telemetry(sid).health_detail or 'healthy'}" for sid in failed)
+            raise LinkError(f"{_plural('vehicle', failed)} {failure} in time ({details})")
 
     def _on_status_text(self, cache: VehicleCache, item: StatusText) -> None:
         severity = int(item.type)

@@ -18,7 +18,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
 
-StatusTextSink = Callable[[int, StatusText, float], None]
+NO_HEALTH_REPORT = "no health report yet"  # health_detail before the first report (sent on each HEARTBEAT)
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ class VehicleCache:
         self.system_id = system_id
         self._clock = clock
         self.origin: GeodeticOrigin | None = None
-        self.connected = True
+        self.connected = False  # until discovered; then from MAVSDK's heartbeat timeout
         self.geodetic: tuple[float, float, float] | None = None  # lat_deg, lon_deg, absolute alt_m
         self._pos_ned_m: np.ndarray | None = None  # derived from geodetic and origin on demand
         self.position_time_s = -math.inf
@@ -67,7 +67,7 @@ class VehicleCache:
         self.flight_mode = "UNKNOWN"
         self.landed_state = "UNKNOWN"
         self.in_air = False
-        self.health_detail = "no health report yet"
+        self.health_detail = NO_HEALTH_REPORT
         self.battery_pct: float | None = None
         self.gps_fix = "NO_GPS"
         self.gps_satellites = 0
