@@ -1,0 +1,153 @@
+"""`sim-stub` / `python -m sim_stub`: emulate N PX4 quadcopters on PX4 SITL's multi-vehicle UDP convention."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import sys
+
+import click
+
+from sim_stub import px4
+from sim_stub.control import serve
+from sim_stub.geo import Geodetic
+from sim_stub.swarm import FAULTS, FaultSpec, PortInUseError, SwarmConfig, SwarmEngine
+
+
+def _home(value: str) -> Geodetic:
+    try:
+        lat, lon, alt = (float(x) for x in value.split(","))
+    except ValueError:
+        raise click.BadParameter("expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
+    return Geodetic(lat, lon, alt)
+
+
+def _layout(value: str, count: int) -> tuple[list[tuple[float, float]] | None, float]:
+    """'line:SPACING' or 'N,E;N,E;...' (metres north/east of the first home)."""
+    try:
+        if value.startswith("line:"):
+            return None, float(value[5:])
+        points = [tuple(float(c) for c in p.split(",")) for p in value.split(";") if p.strip()]
+    except ValueError:
+        raise click.BadParameter("expected line:SPACING or N,E;N,E;... in metres") from None
+    if len(points) != count or any(len(p) != 2 for p in points):
+        raise click.BadParameter(f"expected {count} north,east pairs separated by ';'")
+    return [(p[0], p[1]) for p in points], 0.0
+
+
+def _param(value: str) -> tuple[str, float]:
+    name, _, raw = value.partition("=")
+    if name not in px4.PARAMS:
+        raise click.BadParameter(f"unknown parameter {name!r}; known: {', '.join(px4.PARAM_NAMES)}")
+    try:
+        return name, float(raw)
+    except ValueError:
+        raise click.BadParameter(f"{name}: expected a number after '='") from None
+
+
+def _fault(value: str) -> FaultSpec:
+    """'SYSID|all:NAME[:key=value,...]'."""
+    parts = value.split(":", 2)
+    if len(parts) < 2 or parts[1] not in FAULTS:
+        raise click.BadParameter(f"expected SYSID|all:NAME[:key=value,...] with NAME one of {', '.join(FAULTS)}")
+    try:
+        system_id = 0 if parts[0] == "all" else int(parts[0])
+        params: dict[str, float | str] = {}
+        for item in parts[2].split(",") if len(parts) == 3 else []:
+            key, _, raw = item.partition("=")
+            try:
+                params[key] = float(raw)
+            except ValueError:
+                params[key] = raw
+    except ValueError:
+        raise click.BadParameter("system id must be a number or 'all'") from None
+    return FaultSpec(system_id, parts[1], params)
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--vehicles", "-n", default=4, show_default=True, type=click.IntRange(1, 250))
+@click.option("--gcs-base-port", default=14540, show_default=True, type=click.IntRange(1, 65535),
+              help="vehicle i sends to 127.0.0.1:(this + i)")
+@click.option("--vehicle-base-port", default=14580, show_default=True, type=click.IntRange(1, 65535),
+              help="vehicle i sends from 127.0.0.1:(this + i)")
+@click.option("--sysid-offset", default=0, show_default=True, type=click.IntRange(0, 249),
+              help="vehicle i gets system id offset + i + 1")
+@click.option("--home", default="47.397742,8.545594,488.0", show_default=True, help="first home LAT,LON,ALT")
+@click.option("--layout", default="line:3", show_default=True,
+              help="start positions: line:SPACING (metres east) or N,E;N,E;... per vehicle")
+@click.option("--rates", type=click.Choice(["px4", "light"]), default="px4", show_default=True,
+              help="telemetry profile: px4 (position 50 Hz) or light (10 Hz)")
+@click.option("--physics-hz", default=100.0, show_default=True, type=click.FloatRange(10, 1000))
+@click.option("--gps-delay", default=0.0, show_default=True, type=click.FloatRange(0), help="s until GPS lock")
+@click.option("--param", "params", multiple=True, help="PX4 parameter NAME=VALUE (repeatable)")
+@click.option("--fault", "faults", multiple=True, help="SYSID|all:NAME[:key=value,...] (repeatable)")
+@click.option("--loss-up", default=0.0, type=click.FloatRange(0, 100), help="% of GCS->vehicle packets dropped")
+@click.option("--loss-down", default=0.0, type=click.FloatRange(0, 100), help="% of vehicle->GCS packets dropped")
+@click.option("--latency-ms", default=0.0, type=click.FloatRange(0), help="added one-way latency")
+@click.option("--jitter-ms", default=0.0, type=click.FloatRange(0), help="uniform +- jitter on the latency")
+@click.option("--truth-log", type=click.Path(dir_okay=False, writable=True), help="CSV (or .jsonl) truth log")
+@click.option("--truth-log-hz", default=10.0, show_default=True, type=click.FloatRange(0.1, 100))
+@click.option("--control-port", type=click.IntRange(0, 65535), default=None,
+              help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
+@click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter")
+@click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
+def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
+         rates: str, physics_hz: float, gps_delay: float, params: tuple[str, ...], faults: tuple[str, ...],
+         loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
+         truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool) -> None:
+    """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
+    if sysid_offset + vehicles > 250:
+        raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
+    layout_ne, spacing = _layout(layout, vehicles)
+    specs = [_fault(f) for f in faults]
+    if loss_up or loss_down:
+        specs.append(FaultSpec(0, "packet_loss", {"up_pct": loss_up, "down_pct": loss_down}))
+    if latency_ms or jitter_ms:
+        specs.append(FaultSpec(0, "latency", {"latency_ms": latency_ms, "jitter_ms": jitter_ms}))
+    config = SwarmConfig(
+        count=vehicles, gcs_base_port=gcs_base_port, vehicle_base_port=vehicle_base_port,
+        system_id_offset=sysid_offset, home=_home(home), layout_ne_m=layout_ne, line_spacing_m=spacing,
+        profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_param(p) for p in params),
+        faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed)
+    on_event = None if quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        engine = SwarmEngine(config, on_event)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    try:
+        asyncio.run(_serve(engine, control_port))
+    except PortInUseError as exc:
+        click.echo(f"sim-stub: UDP/TCP {exc.strerror}; pick free ports (--vehicle-base-port/--control-port)",
+                   err=True)
+        sys.exit(2)
+
+
+async def _serve(engine: SwarmEngine, control_port: int | None) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, engine.stop)
+    await engine.open()
+    server = None
+    try:
+        if control_port is not None:
+            try:
+                server = await serve(engine, control_port)
+            except OSError as exc:
+                raise PortInUseError(control_port, "control") from exc
+        cfg = engine.config
+        for i, v in enumerate(engine.vehicles):
+            print(f"vehicle {i} ready: system id {v.system_id}, udp 127.0.0.1:{cfg.vehicle_base_port + i}"
+                  f" -> 127.0.0.1:{cfg.gcs_base_port + i}", flush=True)
+        if server is not None:
+            print(f"control 127.0.0.1:{server.sockets[0].getsockname()[1]}", flush=True)
+        await engine.run()
+    finally:
+        if server is not None:
+            server.close()
+        engine.close()
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.WARNING)
+    main()

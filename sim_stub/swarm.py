@@ -1,0 +1,429 @@
+"""The emulator engine: N vehicles served by one asyncio loop (datagram endpoints, fixed-rate physics,
+telemetry, link faults, ground truth)."""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import logging
+import math
+import random
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_stub import kinematics, px4
+from sim_stub.geo import Geodetic, local_frame, ned_to_geodetic
+from sim_stub.telemetry import Telemetry
+from sim_stub.truth import TruthLog, VehicleTruth
+from sim_stub.vehicle import Report, Vehicle
+
+log = logging.getLogger("sim_stub")
+
+PX4_HOME = Geodetic(47.397742, 8.545594, 488.0)
+FLIGHT_DRAIN_PER_S = 1.0 / 1200.0  # a full battery lasts 20 min in the air
+IDLE_DRAIN_PER_S = 1.0 / 7200.0
+
+
+class PortInUseError(OSError):
+    """A UDP/TCP port the emulator must bind is taken."""
+
+    def __init__(self, port: int, what: str) -> None:
+        super().__init__(errno.EADDRINUSE, f"port {port} ({what}) is already in use")
+        self.port = port
+
+
+@dataclass
+class LinkFaults:
+    """Link faults of one vehicle; `up` is GCS -> vehicle, `down` vehicle -> GCS."""
+
+    loss_up_pct: float = 0.0
+    loss_down_pct: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+    down: bool = False
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """A fault to apply at start: system id (0 = every vehicle), fault name, its parameters."""
+
+    system_id: int
+    fault: str
+    params: dict[str, float | str] = field(default_factory=dict)
+
+
+@dataclass
+class SwarmConfig:
+    """Everything that defines an emulated swarm."""
+
+    count: int = 4
+    gcs_base_port: int = 14540  # vehicle i sends to 127.0.0.1:(gcs_base_port + i)
+    vehicle_base_port: int = 14580  # vehicle i sends from 127.0.0.1:(vehicle_base_port + i)
+    system_id_offset: int = 0  # vehicle i has system id offset + i + 1
+    home: Geodetic = PX4_HOME  # first vehicle's home; origin of the common NED frame
+    layout_ne_m: list[tuple[float, float]] | None = None  # per-vehicle (north, east) start offsets
+    line_spacing_m: float = 3.0  # default layout: a line to the east
+    profile: str = "px4"  # telemetry rates: "px4" or "light"
+    physics_hz: float = 100.0
+    gps_lock_delay_s: float = 0.0
+    params: dict[str, float | int] = field(default_factory=dict)
+    faults: list[FaultSpec] = field(default_factory=list)  # applied at start
+    truth_log: str | None = None
+    truth_log_hz: float = 10.0
+    seed: int | None = None
+
+    def start_ne_m(self) -> list[tuple[float, float]]:
+        """(north, east) start offset of each vehicle in the common frame, metres."""
+        if self.layout_ne_m is not None:
+            if len(self.layout_ne_m) != self.count:
+                raise ValueError(f"layout has {len(self.layout_ne_m)} positions for {self.count} vehicles")
+            return list(self.layout_ne_m)
+        return [(0.0, i * self.line_spacing_m) for i in range(self.count)]
+
+
+FAULTS = (
+    "packet_loss", "latency", "link_down", "link_up", "telemetry_freeze", "telemetry_unfreeze", "gps_loss",
+    "gps_restore", "refuse_arming", "allow_arming", "low_battery", "reboot", "clear",
+)
+
+
+class _Endpoint(asyncio.DatagramProtocol):
+    def __init__(self, swarm: SwarmEngine, index: int) -> None:
+        self.swarm, self.index = swarm, index
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.swarm.receive(self.index, data, addr)
+
+
+class SwarmEngine:
+    """All vehicles of one emulator process, on the running asyncio loop."""
+
+    def __init__(self, config: SwarmConfig, on_event: Callable[[str], None] | None = None) -> None:
+        if not 1 <= config.count <= 250 or config.system_id_offset + config.count > 250:
+            raise ValueError("system ids must stay within 1..250")
+        if config.profile not in ("px4", "light"):
+            raise ValueError(f"unknown telemetry profile {config.profile!r} (px4 or light)")
+        unknown = set(config.params) - set(px4.PARAMS)
+        if unknown:
+            raise ValueError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        self.config = config
+        self._on_event = on_event
+        self._rng = random.Random(config.seed)
+        self._t0 = time.monotonic()
+        self.events: deque[tuple[float, int, str]] = deque(maxlen=5000)
+        n = config.count
+        start = np.array([[north, east, 0.0] for north, east in config.start_ne_m()], dtype=float)
+        self._ground_down_m = start[:, 2].copy()
+        self._state = kinematics.KinematicState(start, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n),
+                                                np.ones(n, dtype=bool))
+        self.vehicles: list[Vehicle] = []
+        self.telemetry: list[Telemetry] = []
+        self._mav: list[mavlink.MAVLink] = []
+        self._parsers: list[mavlink.MAVLink] = []
+        now = self.now_s()
+        for i in range(n):
+            sysid = config.system_id_offset + i + 1
+            self._mav.append(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+            parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+            parser.robust_parsing = True
+            self._parsers.append(parser)
+            send = self._sender(i)
+            vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
+                              now, config.gps_lock_delay_s)
+            telemetry = Telemetry(vehicle, config.profile, send, now)
+            vehicle.streams = telemetry
+            self.vehicles.append(vehicle)
+            self.telemetry.append(telemetry)
+        self.link = [LinkFaults() for _ in range(n)]
+        self._remote = [("127.0.0.1", config.gcs_base_port + i) for i in range(n)]
+        self._transports: list[asyncio.DatagramTransport] = []
+        self._reboot_until: list[float | None] = [None] * n
+        self._truth_log = TruthLog(config.truth_log) if config.truth_log else None
+        self._next_truth_log_s = 0.0
+        self._lateness_ms: deque[float] = deque(maxlen=20000)
+        self.ticks = 0
+        self.sent = 0
+        self.received = 0
+        self._stopping = asyncio.Event()
+        for spec in config.faults:
+            for v in self.vehicles if spec.system_id == 0 else [self.vehicles[self.index_of(spec.system_id)]]:
+                self.inject(v.system_id, spec.fault, **spec.params)
+
+    # ---- time, log --------------------------------------------------------------------------------
+    def now_s(self) -> float:
+        """Seconds since the emulator started (monotonic)."""
+        return time.monotonic() - self._t0
+
+    def _log(self, system_id: int, text: str) -> None:
+        t = self.now_s()
+        self.events.append((t, system_id, text))
+        line = f"[{t:8.3f}] vehicle {system_id}: {text}"
+        log.info(line)
+        if self._on_event:
+            self._on_event(line)
+
+    def index_of(self, system_id: int) -> int:
+        """Index of a vehicle by system id; ValueError when there is none."""
+        i = system_id - self.config.system_id_offset - 1
+        if not 0 <= i < len(self.vehicles):
+            raise ValueError(f"no vehicle with system id {system_id}")
+        return i
+
+    # ---- network ---------------------------------------------------------------------------------
+    async def open(self) -> None:
+        """Bind every vehicle's UDP port (127.0.0.1:vehicle_base_port + i); PortInUseError if one is taken."""
+        loop = asyncio.get_running_loop()
+        try:
+            for i in range(len(self.vehicles)):
+                port = self.config.vehicle_base_port + i
+                try:
+                    transport, _ = await loop.create_datagram_endpoint(
+                        lambda i=i: _Endpoint(self, i), local_addr=("127.0.0.1", port))
+                except OSError as exc:
+                    if exc.errno == errno.EADDRINUSE:
+                        raise PortInUseError(port, f"vehicle {self.vehicles[i].system_id}") from exc
+                    raise
+                self._transports.append(transport)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Close sockets and the truth log."""
+        for transport in self._transports:
+            transport.close()
+        self._transports.clear()
+        if self._truth_log:
+            self._truth_log.close()
+            self._truth_log = None
+
+    def _sender(self, i: int) -> Callable[[mavlink.MAVLink_message], None]:
+        mav = self._mav[i]
+
+        def send(msg: mavlink.MAVLink_message) -> None:
+            data = msg.pack(mav)
+            mav.seq = (mav.seq + 1) & 0xFF
+            self._transmit(i, data)
+
+        return send
+
+    def _transmit(self, i: int, data: bytes) -> None:
+        faults = self.link[i]
+        if faults.down or self._reboot_until[i] is not None or not self._transports:
+            return
+        if faults.loss_down_pct and self._rng.random() * 100 < faults.loss_down_pct:
+            return
+        self.sent += 1
+        delay = self._delay_s(faults)
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, self._sendto, i, data)
+        else:
+            self._transports[i].sendto(data, self._remote[i])
+
+    def _sendto(self, i: int, data: bytes) -> None:
+        if self._transports:
+            self._transports[i].sendto(data, self._remote[i])
+
+    def _delay_s(self, faults: LinkFaults) -> float:
+        if not faults.latency_ms and not faults.jitter_ms:
+            return 0.0
+        return max(0.0, faults.latency_ms + self._rng.uniform(-faults.jitter_ms, faults.jitter_ms)) / 1000
+
+    def receive(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        """A datagram arrived at vehicle i's port (from a ground station)."""
+        faults = self.link[i]
+        if faults.down or self._reboot_until[i] is not None:
+            return
+        if faults.loss_up_pct and self._rng.random() * 100 < faults.loss_up_pct:
+            return
+        delay = self._delay_s(faults)
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, self._deliver, i, data, addr)
+        else:
+            self._deliver(i, data, addr)
+
+    def _deliver(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
+        if self._reboot_until[i] is not None:
+            return
+        self._remote[i] = addr  # like PX4's UDP link: answer whoever talks to us
+        try:
+            messages = self._parsers[i].parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        vehicle, now = self.vehicles[i], self.now_s()
+        for msg in messages:
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self.received += 1
+            vehicle.handle(msg, now)
+        if vehicle.reboot_requested:
+            self.reboot(vehicle.system_id, 3.0)
+
+    # ---- physics + telemetry tick ------------------------------------------------------------------
+    async def run(self) -> None:
+        """Tick at physics_hz until stop(); deadline-scheduled, lateness recorded."""
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.config.physics_hz
+        next_t = loop.time()
+        last = self.now_s()
+        while not self._stopping.is_set():
+            now_loop = loop.time()
+            self._lateness_ms.append(max(0.0, now_loop - next_t) * 1000)
+            now = self.now_s()
+            self.tick(now, min(max(now - last, 1e-4), 5 * period))
+            last = now
+            next_t += period
+            if next_t < loop.time() - 5 * period:
+                next_t = loop.time()  # we fell far behind: do not try to catch up
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+
+    def stop(self) -> None:
+        """Make run() return."""
+        self._stopping.set()
+
+    def tick(self, now_s: float, dt_s: float) -> None:
+        """One physics step for all vehicles, then telemetry."""
+        n = len(self.vehicles)
+        vel_cmd = np.zeros((n, 3))
+        yaw_cmd = np.full(n, np.nan)
+        motors = np.zeros(n, dtype=bool)
+        for i, vehicle in enumerate(self.vehicles):
+            if self._reboot_until[i] is not None:
+                continue
+            out = vehicle.control(now_s)
+            vel_cmd[i] = out.vel_ned_mps
+            yaw_cmd[i] = out.yaw_rad
+            motors[i] = out.motors_on
+        state = kinematics.step(self._state, kinematics.Command(vel_cmd, yaw_cmd, motors, self._ground_down_m),
+                                self._limits(), dt_s)
+        self._state = state
+        roll, pitch = kinematics.attitude_rad(state)
+        lat, lon, alt = ned_to_geodetic(state.pos_ned_m, self.config.home)
+        for i, vehicle in enumerate(self.vehicles):
+            pos_local = state.pos_ned_m[i] - vehicle.frame.origin_common_m
+            vel = state.vel_ned_mps[i]
+            yaw = float(state.yaw_rad[i])
+            report = Report((float(pos_local[0]), float(pos_local[1]), float(pos_local[2])),
+                            (float(vel[0]), float(vel[1]), float(vel[2])), float(lat[i]), float(lon[i]),
+                            float(alt[i]), float(roll[i]), float(pitch[i]), yaw)
+            vehicle.observe(pos_local, vel, yaw, bool(state.on_ground[i]), report)
+            drain = FLIGHT_DRAIN_PER_S if motors[i] else IDLE_DRAIN_PER_S
+            vehicle.battery_remaining = max(0.0, vehicle.battery_remaining - drain * dt_s)
+            until = self._reboot_until[i]
+            if until is not None:
+                if now_s >= until and state.on_ground[i]:
+                    self._finish_reboot(i, now_s)
+                continue
+            self.telemetry[i].tick(now_s)
+        self.ticks += 1
+        if self._truth_log and now_s >= self._next_truth_log_s:
+            self._next_truth_log_s = now_s + 1.0 / self.config.truth_log_hz
+            self._truth_log.write(self.truth(now_s))
+
+    def _limits(self) -> kinematics.Limits:
+        def col(name: str) -> np.ndarray:
+            return np.array([float(v.params[name]) for v in self.vehicles])
+
+        return kinematics.Limits(col("MPC_XY_VEL_MAX"), col("MPC_Z_VEL_MAX_UP"), col("MPC_Z_VEL_MAX_DN"),
+                                 col("MPC_ACC_HOR"), col("MPC_ACC_UP_MAX"), col("MPC_ACC_DOWN_MAX"),
+                                 np.radians(col("MPC_YAWRAUTO_MAX")))
+
+    # ---- reboot --------------------------------------------------------------------------------------
+    def reboot(self, system_id: int, duration_s: float = 3.0) -> None:
+        """Reboot a vehicle: silent (motors off) for duration_s, then boots again where it lies."""
+        i = self.index_of(system_id)
+        vehicle = self.vehicles[i]
+        vehicle.reboot_requested = False
+        vehicle.armed = False
+        vehicle.out = type(vehicle.out)()
+        self._reboot_until[i] = self.now_s() + duration_s
+        self._log(system_id, f"rebooting ({duration_s:.1f} s silent)")
+
+    def _finish_reboot(self, i: int, now_s: float) -> None:
+        self._reboot_until[i] = None
+        vehicle = self.vehicles[i]
+        vehicle.frame = local_frame(self._state.pos_ned_m[i], self.config.home)
+        vehicle.reset(now_s, self.config.gps_lock_delay_s)
+        self.telemetry[i].restart(now_s)
+        self._log(vehicle.system_id, "booted")
+
+    # ---- faults -------------------------------------------------------------------------------------
+    def inject(self, system_id: int, fault: str, **params: float | str) -> None:
+        """Apply a runtime fault to one vehicle (see FAULTS); ValueError for unknown ones."""
+        i = self.index_of(system_id)
+        vehicle, link = self.vehicles[i], self.link[i]
+        if fault == "packet_loss":
+            link.loss_up_pct = float(params.get("up_pct", params.get("pct", 0.0)))
+            link.loss_down_pct = float(params.get("down_pct", params.get("pct", 0.0)))
+        elif fault == "latency":
+            link.latency_ms = float(params.get("latency_ms", 0.0))
+            link.jitter_ms = float(params.get("jitter_ms", 0.0))
+        elif fault in ("link_down", "link_up"):
+            link.down = fault == "link_down"
+        elif fault in ("telemetry_freeze", "telemetry_unfreeze"):
+            vehicle.faults.telemetry_frozen = fault == "telemetry_freeze"
+        elif fault in ("gps_loss", "gps_restore"):
+            vehicle.faults.gps_lost = fault == "gps_loss"
+        elif fault == "refuse_arming":
+            vehicle.faults.arming_refusal = str(params.get("reason", "preflight check failed"))
+        elif fault == "allow_arming":
+            vehicle.faults.arming_refusal = None
+        elif fault == "low_battery":
+            vehicle.battery_remaining = float(params.get("remaining", 0.06))
+        elif fault == "reboot":
+            self.reboot(system_id, float(params.get("duration_s", 3.0)))
+            return
+        elif fault == "clear":
+            self.link[i] = LinkFaults()
+            vehicle.faults = type(vehicle.faults)()
+        else:
+            raise ValueError(f"unknown fault {fault!r}; known: {', '.join(FAULTS)}")
+        detail = ", ".join(f"{k}={v}" for k, v in params.items())
+        self._log(system_id, f"fault {fault}" + (f" ({detail})" if detail else ""))
+
+    def set_param(self, system_id: int, name: str, value: float | int) -> None:
+        """Set a PX4 parameter of one vehicle, as PARAM_SET would."""
+        if name not in px4.PARAMS:
+            raise ValueError(f"unknown parameter {name!r}")
+        self.vehicles[self.index_of(system_id)].set_param(name, value)
+
+    # ---- truth, statistics ----------------------------------------------------------------------------
+    def truth(self, now_s: float | None = None) -> list[VehicleTruth]:
+        """Ground truth of every vehicle (common NED frame around the first home)."""
+        now = self.now_s() if now_s is None else now_s
+        state = self._state
+        out = []
+        for i, v in enumerate(self.vehicles):
+            link = self.link[i]
+            faults = [name for name, on in (
+                ("link_down", link.down), ("packet_loss", bool(link.loss_up_pct or link.loss_down_pct)),
+                ("latency", bool(link.latency_ms or link.jitter_ms)), ("gps_loss", v.faults.gps_lost),
+                ("telemetry_freeze", v.faults.telemetry_frozen), ("refuse_arming", v.faults.arming_refusal is not None),
+                ("rebooting", self._reboot_until[i] is not None)) if on]
+            out.append(VehicleTruth(
+                time_s=round(now, 4), system_id=v.system_id,
+                pos_ned_m=tuple(float(c) for c in state.pos_ned_m[i]),
+                vel_ned_mps=tuple(float(c) for c in state.vel_ned_mps[i]),
+                yaw_deg=math.degrees(float(state.yaw_rad[i])), armed=v.armed, mode=v.mode, landed=v.landed,
+                battery_remaining=round(v.battery_remaining, 4), gps_ok=v.gps_ok(now),
+                setpoints_received=v.setpoints_received, faults=tuple(faults)))
+        return out
+
+    def statistics(self) -> dict[str, float]:
+        """Tick lateness percentiles (ms), tick and message counts."""
+        lateness = np.array(self._lateness_ms) if self._lateness_ms else np.zeros(1)
+        return {
+            "vehicles": len(self.vehicles), "ticks": self.ticks, "sent": self.sent, "received": self.received,
+            "lateness_p50_ms": float(np.percentile(lateness, 50)), "lateness_p99_ms": float(np.percentile(lateness, 99)),
+            "lateness_max_ms": float(lateness.max()),
+            "setpoints_received": sum(v.setpoints_received for v in self.vehicles),
+        }
+
+    def reset_statistics(self) -> None:
+        """Forget lateness samples (e.g. after warm-up)."""
+        self._lateness_ms.clear()

@@ -1,0 +1,226 @@
+"""Telemetry of one vehicle: PX4-like streams, SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, message encoders."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_stub import px4
+from sim_stub.vehicle import Vehicle
+
+M = mavlink
+Encoder = Callable[[Vehicle, float], "mavlink.MAVLink_message | None"]
+
+#: Stream rates (Hz) per profile. "px4" follows PX4 SITL's onboard/API link as measured at the client.
+PROFILES: dict[str, dict[int, float]] = {
+    "light": {
+        M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+        M.MAVLINK_MSG_ID_ATTITUDE: 10.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    },
+    "px4": {
+        M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 5.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+        M.MAVLINK_MSG_ID_ATTITUDE: 50.0, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    },
+}
+
+BASE_MODE = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+             | M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED)
+CELLS = 4
+CELL_FULL_V, CELL_EMPTY_V = 4.2, 3.5
+
+
+def _ms(v: Vehicle, now_s: float) -> int:
+    return int((now_s - v.boot_time_s) * 1000) & 0xFFFFFFFF
+
+
+def heartbeat(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    base = BASE_MODE | (M.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
+    status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, px4.custom_mode(v.mode),
+                                       status, 3)
+
+
+def sys_status(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    health = px4.SENSORS_PRESENT
+    if not v.gps_ok(now_s):
+        health &= ~px4.SENSOR_GPS
+    if v.prearm_failure(now_s):
+        health &= ~px4.SENSOR_PREARM
+    return M.MAVLink_sys_status_message(px4.SENSORS_PRESENT, px4.SENSORS_PRESENT, health, 250,
+                                        int(battery_voltage_v(v) * 1000), battery_current_ca(v),
+                                        int(v.battery_remaining * 100), 0, 0, 0, 0, 0, 0)
+
+
+def battery_voltage_v(v: Vehicle) -> float:
+    return CELLS * (CELL_EMPTY_V + (CELL_FULL_V - CELL_EMPTY_V) * v.battery_remaining)
+
+
+def battery_current_ca(v: Vehicle) -> int:
+    return 1500 if v.out.motors_on else 50
+
+
+def battery_status(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    cell_mv = int(battery_voltage_v(v) / CELLS * 1000)
+    voltages = [cell_mv] * CELLS + [0xFFFF] * (10 - CELLS)
+    return M.MAVLink_battery_status_message(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 0x7FFF, voltages,
+                                            battery_current_ca(v), -1, -1, int(v.battery_remaining * 100))
+
+
+def global_position_int(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
+    if not v.gps_ok(now_s):
+        return None
+    r = v.report
+    home_amsl = v.frame.amsl_m(float(v.home_local_m[2])) if v.home_local_m is not None else v.frame.origin.alt_m
+    hdg = int(math.degrees(r.yaw_rad) * 100) % 36000
+    return M.MAVLink_global_position_int_message(
+        _ms(v, now_s), int(round(r.lat_deg * 1e7)), int(round(r.lon_deg * 1e7)), int(r.alt_m * 1000),
+        int((r.alt_m - home_amsl) * 1000), int(r.vel_ned_mps[0] * 100), int(r.vel_ned_mps[1] * 100),
+        int(r.vel_ned_mps[2] * 100), hdg)
+
+
+def local_position_ned(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
+    if not v.gps_ok(now_s):
+        return None
+    r = v.report
+    return M.MAVLink_local_position_ned_message(_ms(v, now_s), *r.pos_local_m, *r.vel_ned_mps)
+
+
+def attitude(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    r = v.report
+    return M.MAVLink_attitude_message(_ms(v, now_s), r.roll_rad, r.pitch_rad, r.yaw_rad, 0.0, 0.0, 0.0)
+
+
+def attitude_quaternion(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    r = v.report
+    cr, sr = math.cos(r.roll_rad / 2), math.sin(r.roll_rad / 2)
+    cp, sp = math.cos(r.pitch_rad / 2), math.sin(r.pitch_rad / 2)
+    cy, sy = math.cos(r.yaw_rad / 2), math.sin(r.yaw_rad / 2)
+    return M.MAVLink_attitude_quaternion_message(
+        _ms(v, now_s), cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy, 0.0, 0.0, 0.0)
+
+
+def gps_raw_int(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    r = v.report
+    ok = v.gps_ok(now_s)
+    speed = math.hypot(r.vel_ned_mps[0], r.vel_ned_mps[1])
+    cog = int(math.degrees(math.atan2(r.vel_ned_mps[1], r.vel_ned_mps[0])) * 100) % 36000
+    return M.MAVLink_gps_raw_int_message(
+        int(now_s * 1e6), M.GPS_FIX_TYPE_3D_FIX if ok else M.GPS_FIX_TYPE_NO_FIX,
+        int(round(r.lat_deg * 1e7)) if ok else 0, int(round(r.lon_deg * 1e7)) if ok else 0,
+        int(r.alt_m * 1000) if ok else 0, 70 if ok else 0xFFFF, 100 if ok else 0xFFFF, int(speed * 100), cog,
+        10 if ok else 0)
+
+
+def extended_sys_state(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
+
+
+def home_position(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
+    if v.home_local_m is None:
+        return None
+    home = v.frame.geodetic_of_local(v.home_local_m)
+    lat, lon, alt = home.lat_deg, home.lon_deg, home.alt_m
+    x, y, z = (float(c) for c in v.home_local_m)
+    return M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+                                           x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+
+def vfr_hud(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    r = v.report
+    speed = math.hypot(r.vel_ned_mps[0], r.vel_ned_mps[1])
+    return M.MAVLink_vfr_hud_message(speed, speed, int(math.degrees(r.yaw_rad)) % 360,
+                                     50 if v.out.motors_on else 0, r.alt_m, -r.vel_ned_mps[2])
+
+
+def autopilot_version(v: Vehicle, now_s: float) -> M.MAVLink_message:
+    return M.MAVLink_autopilot_version_message(px4.CAPABILITIES, px4.FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+                                               [0] * 8, 0, 0, v.system_id)
+
+
+ENCODERS: dict[int, Encoder] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
+    M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
+    M.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
+    M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
+    M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
+}
+
+
+class Telemetry:
+    """Stream scheduler of one vehicle; implements the vehicle's `Streams` protocol."""
+
+    def __init__(self, vehicle: Vehicle, profile: str, send: Callable[[M.MAVLink_message], None],
+                 now_s: float) -> None:
+        self._vehicle = vehicle
+        self._send = send
+        self._defaults = PROFILES[profile]
+        self._interval_s: dict[int, float] = {}
+        self._due_s: dict[int, float] = {}
+        self.restart(now_s)
+
+    def restart(self, now_s: float) -> None:
+        """Back to the profile's default rates (boot), phase-shifted per vehicle to spread the load."""
+        self._interval_s = {msg_id: 1.0 / hz for msg_id, hz in self._defaults.items()}
+        phase = (self._vehicle.system_id * 0.0037) % 0.02
+        self._due_s = {msg_id: now_s + phase for msg_id in self._interval_s}
+
+    def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
+        """SET_MESSAGE_INTERVAL: -1 stops, 0 restores the default, > 0 sets the interval."""
+        if msg_id not in ENCODERS or math.isnan(interval_us):
+            return False
+        if interval_us < 0:
+            self._interval_s.pop(msg_id, None)
+            self._due_s.pop(msg_id, None)
+            return True
+        if interval_us == 0:
+            hz = self._defaults.get(msg_id)
+            if hz is None:
+                self._interval_s.pop(msg_id, None)
+                self._due_s.pop(msg_id, None)
+                return True
+            self._interval_s[msg_id] = 1.0 / hz
+        else:
+            self._interval_s[msg_id] = max(interval_us * 1e-6, 0.001)
+        self._due_s[msg_id] = min(self._due_s.get(msg_id, now_s), now_s + self._interval_s[msg_id])
+        return True
+
+    def interval_s(self, msg_id: int) -> float | None:
+        """Current interval of a stream, None when off."""
+        return self._interval_s.get(msg_id)
+
+    def request(self, msg_id: int, now_s: float) -> bool:
+        """REQUEST_MESSAGE: send one now; False when the message is unknown or unavailable."""
+        encoder = ENCODERS.get(msg_id)
+        msg = encoder(self._vehicle, now_s) if encoder else None
+        if msg is None:
+            return False
+        self._send(msg)
+        return True
+
+    def tick(self, now_s: float) -> None:
+        """Send every stream that is due."""
+        vehicle = self._vehicle
+        for msg_id, due in self._due_s.items():
+            if now_s < due:
+                continue
+            interval = self._interval_s[msg_id]
+            due += interval
+            self._due_s[msg_id] = due if due > now_s else now_s + interval
+            msg = ENCODERS[msg_id](vehicle, now_s)
+            if msg is not None:
+                self._send(msg)
