@@ -13,14 +13,19 @@ without bound as ``d -> r_c`` and does not depend on the length scale, so the pa
 250-m and for 5-m formations alike. ``s`` is clipped at ``S_MIN`` so a vehicle inside the collision radius gets a
 huge but finite push outward.
 
-Rotational force (eq. 10): magnitude ``zeta1 |F|``, perpendicular to the repulsion, active within ``eta1 R``. Rules:
-- ``"paper"``: per obstacle, turn toward the side of the obstacle the target is on. Between two overlapping
-  obstacles the two turns cancel (the vehicle stays in the trap of Fig. 4c).
-- ``"combined"`` (default): one tangent for the summed repulsion of all obstacles (the cluster is treated as one
-  obstacle), turning toward the target's side of it; when the target is straight behind (Fig. 4a, 4c) it turns
-  clockwise (to the right of the repulsion, seen from above). Its magnitude is ``zeta1`` times the sum of the
-  repulsion magnitudes, which between overlapping obstacles stays large while their vector sum nearly cancels.
-- ``"clockwise"`` / ``"counterclockwise"``: per obstacle, a fixed sense.
+Rotational force (eq. 10): magnitude ``zeta1 |F_m|`` per obstacle, perpendicular to its repulsion (tangent to the
+cylinder), active within ``eta1 R``. Rules (``rotation_rule``):
+- ``"clockwise"`` (default) / ``"counterclockwise"``: every obstacle turns the vehicle the same way. Around a
+  cluster of obstacles the turns add up, so the vehicle slides along the cluster and out of the trap: this escapes
+  the single-obstacle saddle (target straight behind, Fig. 4a) and two overlapping obstacles (Fig. 4c). The side
+  the vehicle passes on is still chosen mostly by its own tracking force, so the fixed sense rarely costs a detour.
+- ``"paper"``: turn toward the side of each obstacle the target is on. Between two overlapping obstacles the two
+  turns point in opposite directions and cancel, and the vehicle stays in the trap (kept for comparison).
+A target-side rule for the whole cluster was tried and rejected: in the concave dent between two obstacles the
+side flips whenever the vehicle crosses the axis, which holds it in the dent.
+Traps whose gap is closed only by the influence bands (collision discs apart) are deeper: with a 2-m collision and
+10-m influence radius, obstacles 5-6 m apart need zeta1 >= 0.2 and 8 m apart zeta1 >= 0.5 (the paper's 0.05 only
+escapes overlapping collision discs).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 
 from groundstation.errors import FormationError
 
-ROTATION_RULES = ("combined", "paper", "clockwise", "counterclockwise")
+ROTATION_RULES = ("clockwise", "counterclockwise", "paper")
 S_MIN = 1e-3  # smallest normalised band distance used (inside the collision radius)
 
 
@@ -110,11 +115,11 @@ def rotational_force(
     beta1: float,
     zeta1: float,
     eta1: float,
-    rule: str = "combined",
+    rule: str = "clockwise",
 ) -> np.ndarray:
     """(n, 2) rotational force per unit mass (m/s^2) perpendicular to the repulsion (see module docstring).
 
-    ``target_ne_m`` (n, 2) decides the turning side for the ``combined`` and ``paper`` rules.
+    ``target_ne_m`` (n, 2) decides the turning side for the ``paper`` rule.
     """
     pos = np.asarray(pos_ne_m, dtype=float)
     unit, s, dist = _band(pos, obstacles)
@@ -129,14 +134,6 @@ def _perp_cw(v: np.ndarray) -> np.ndarray:
 
 def _rotation(unit: np.ndarray, mag: np.ndarray, to_target: np.ndarray, zeta1: float, rule: str) -> np.ndarray:
     """Rotational force from radial units (n, m, 2), active magnitudes (n, m), target directions (n, 2)."""
-    if rule == "combined":
-        total = np.einsum("nm,nmk->nk", mag, unit)
-        tangent = _perp_cw(total)
-        side = np.sign(np.einsum("nk,nk->n", tangent, to_target))
-        side[side == 0] = 1.0
-        norm = np.sqrt(np.einsum("nk,nk->n", tangent, tangent))
-        scale = zeta1 * mag.sum(axis=1) * side / np.maximum(norm, 1e-12)
-        return tangent * np.where(norm > 1e-12, scale, 0.0)[:, None]
     tangent = _perp_cw(unit)  # (n, m, 2)
     if rule == "paper":
         side = np.sign(np.einsum("nmk,nk->nm", tangent, to_target))

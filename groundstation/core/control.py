@@ -9,6 +9,9 @@ Decisions where the paper is inconsistent or silent:
 - The paper gives no leader law (it assumes ``p_l = p_l*``); leaders track their slots with a PD on the slot error
   plus velocity feed-forward: ``-leader_kp x_hat - leader_kv v_hat``.
 - Every vehicle gets the repulsion, rotational force (see ``apf``) and the vehicle-vehicle separation safety net.
+  The formation term is limited to ``a_max_mps2`` *before* they are added, so a far slot cannot out-pull an
+  obstacle: once the repulsion exceeds the limit the vehicle brakes at full (the influence band must be longer than
+  the braking distance ``v^2 / (2 a_max)``).
 - Eq. (13) ``a = F_all / m``; the acceleration is limited to ``a_max_mps2`` (keeping its direction), then eqs. (14)
   (semi-implicit Euler) with the speed clamp: followers to [v_min, v_max] (the paper's Table 4), leaders to
   [0, leader_speed_mps]. A zero velocity stays zero (no direction to clamp along).
@@ -41,9 +44,9 @@ class ControlParams:
     leader_speed_mps: float = 5.0  # leader maximum speed
     a_max_mps2: float = 3.0  # acceleration limit (norm of the horizontal command)
     beta1: float = 30.0  # repulsion gain (m/s^2 per unit mass at mid-band / 1): |F| = beta1 (1/s - 1)^2
-    zeta1: float = 0.05  # rotational force gain: |F_rot| = zeta1 |F_rep| (dimensionless)
+    zeta1: float = 0.5  # rotational force gain: |F_rot| = zeta1 |F_rep| (dimensionless); paper: 0.05 (see apf)
     eta1: float = 1.0  # rotational force active within eta1 * influence radius (dimensionless, > 0)
-    rotation_rule: str = "combined"  # "combined", "paper", "clockwise", "counterclockwise" (see apf)
+    rotation_rule: str = "clockwise"  # "clockwise", "counterclockwise" or "paper" (see apf)
     separation_enabled: bool = True  # vehicle-vehicle repulsion safety net
     separation_min_m: float = 1.0  # distance at which the separation force becomes unbounded
     separation_influence_m: float = 3.0  # separation force is zero beyond this distance
@@ -74,8 +77,9 @@ class ControlParams:
 
     @classmethod
     def paper(cls, **overrides: float | str | bool) -> ControlParams:
-        """The paper's Table 4 (kp, kv, speeds, beta1, zeta1) with 250-m-scale limits; ``overrides`` replace fields."""
-        base = cls(v_min_mps=8.0, v_max_mps=62.0, leader_speed_mps=45.0, a_max_mps2=30.0,
+        """The paper's Table 4 (kp, kv, speeds, beta1, zeta1 = 0.05) with 250-m-scale limits; ``overrides`` replace
+        fields."""
+        base = cls(zeta1=0.05, v_min_mps=8.0, v_max_mps=62.0, leader_speed_mps=45.0, a_max_mps2=30.0,
                    separation_min_m=50.0, separation_influence_m=150.0)
         return dataclasses.replace(base, **overrides) if overrides else base
 
@@ -114,7 +118,7 @@ def control_accel(
     if pos_ne_m.shape[0] != formation.n:
         raise FormationError(f"formation has {formation.n} slots but {pos_ne_m.shape[0]} vehicles were given")
     g_p, g_v, _, _ = _gains(formation, params)
-    force = -(g_p @ (pos_ne_m - slot_pos_ne_m)) - g_v @ (vel_ne_mps - slot_vel_ne_mps)
+    force = clamp_norm(-(g_p @ (pos_ne_m - slot_pos_ne_m)) - g_v @ (vel_ne_mps - slot_vel_ne_mps), params.a_max_mps2)
     if len(obstacles):
         unit, s, dist = _band(pos_ne_m, obstacles)
         mag = repulsion_magnitudes(s, params.beta1)
