@@ -107,11 +107,13 @@ class GroundStationApp(App[None]):
             self._map.show(snap)
             self._log.show(snap)
         self._refresh_buttons()
-        self._status.update(status_text(snap, self._message))
+        self._status.show(status_text(snap, self._message))
 
     def _refresh_buttons(self) -> None:
         selected = self.selected_id
-        self._one_label.update("Vehicle:" if selected is None else f"Vehicle {selected}:")
+        label = "Vehicle:" if selected is None else f"Vehicle {selected}:"
+        if str(self._one_label.content) != label:
+            self._one_label.update(label, layout=False)
         for button in self._buttons:
             scope, _, name = (button.id or "").partition("-")
             if scope not in ("fleet", "one", "mission", "formation"):
@@ -136,7 +138,7 @@ class GroundStationApp(App[None]):
     def _say(self, text: str, style: str = "") -> None:
         self._message = Text(text, style=style)
         if self._snap is not None:
-            self._status.update(status_text(self._snap, self._message))
+            self._status.show(status_text(self._snap, self._message))
 
     def _refuse(self, what: str, reason: str) -> None:
         self._say(f"{what}: {reason}", "bold red")

@@ -74,18 +74,32 @@ class BrailleCanvas:
             if 0 <= col + i < self.cols:
                 self._text[(row, col + i)] = (char, style)
 
-    def to_text(self) -> Text:
-        """The canvas as Rich text, one line per row."""
-        out = Text(no_wrap=True, overflow="crop")
+    def runs(self) -> list[list[tuple[str, Style | None]]]:
+        """Each row as runs of (text, style), neighbouring cells of one style merged."""
+        rows: list[list[tuple[str, Style | None]]] = []
         for row in range(self.rows):
+            runs: list[tuple[str, Style | None]] = []
             for col in range(self.cols):
                 marker = self._text.get((row, col))
                 if marker is not None:
-                    out.append(marker[0], marker[1])
+                    char, style = marker
                 elif self._bits[row][col]:
-                    out.append(chr(_BRAILLE_BASE + self._bits[row][col]), self._dot_style[row][col])
+                    char, style = chr(_BRAILLE_BASE + self._bits[row][col]), self._dot_style[row][col]
                 else:
-                    out.append(" ")
-            if row < self.rows - 1:
+                    char, style = " ", None
+                if runs and runs[-1][1] is style:
+                    runs[-1] = (runs[-1][0] + char, style)
+                else:
+                    runs.append((char, style))
+            rows.append(runs)
+        return rows
+
+    def to_text(self) -> Text:
+        """The canvas as Rich text, one line per row."""
+        out = Text(no_wrap=True, overflow="crop")
+        for i, runs in enumerate(self.runs()):
+            if i:
                 out.append("\n")
+            for text, style in runs:
+                out.append(text, style)
         return out

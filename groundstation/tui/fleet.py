@@ -21,19 +21,19 @@ LINK_STYLE = {
 SHORT_MODE = {"RETURN_TO_LAUNCH": "RTL", "POSCTL": "POSCTL", "UNKNOWN": "?"}
 SHORT_LANDED = {"ON_GROUND": "ground", "TAKING_OFF": "takeoff", "IN_AIR": "air", "LANDING": "landing", "UNKNOWN": "?"}
 
-COLUMNS = (
-    ("id", "ID"),
-    ("role", "Role"),
-    ("link", "Link"),
-    ("mode", "Mode"),
-    ("armed", "Armed"),
-    ("landed", "Landed"),
-    ("battery", "Batt"),
-    ("gps", "GPS"),
-    ("alt", "Alt m"),
-    ("speed", "GS m/s"),
-    ("slot", "Slot m"),
-    ("health", "Health / status"),
+COLUMNS = (  # (key, header, width in cells): fixed, so that updates never re-lay the screen out
+    ("id", "ID", 3),
+    ("role", "Role", 8),
+    ("link", "Link", 10),
+    ("mode", "Mode", 9),
+    ("armed", "Armed", 5),
+    ("landed", "Landed", 7),
+    ("battery", "Batt", 4),
+    ("gps", "GPS", 6),
+    ("alt", "Alt m", 5),
+    ("speed", "GS m/s", 6),
+    ("slot", "Slot m", 6),
+    ("health", "Health / status", 30),
 )
 
 
@@ -83,8 +83,8 @@ class FleetTable(DataTable):
         self._cells: dict[int, dict[str, Text | str]] = {}
 
     def on_mount(self) -> None:
-        for key, label in COLUMNS:
-            self.add_column(label, key=key)
+        for key, label, width in COLUMNS:
+            self.add_column(label, key=key, width=width)
 
     def show(self, snap: StationSnapshot) -> None:
         ids = tuple(v.system_id for v in snap.vehicles)
@@ -93,7 +93,7 @@ class FleetTable(DataTable):
             self.clear()
             for v in snap.vehicles:
                 cells = self._cells[v.system_id] = vehicle_cells(v)
-                self.add_row(*(cells[key] for key, _ in COLUMNS), key=str(v.system_id))
+                self.add_row(*(cells[key] for key, _, _ in COLUMNS), key=str(v.system_id))
             self._ids = ids
             self.move_cursor(row=min(cursor, max(len(ids) - 1, 0)))
             return
@@ -101,7 +101,7 @@ class FleetTable(DataTable):
             old, new = self._cells[v.system_id], vehicle_cells(v)
             for key, value in new.items():
                 if value != old[key]:
-                    self.update_cell(str(v.system_id), key, value, update_width=True)
+                    self.update_cell(str(v.system_id), key, value)
             self._cells[v.system_id] = new
 
     @property

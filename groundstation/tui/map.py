@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+from rich.segment import Segment
 from rich.style import Style
-from rich.text import Text
+from textual.strip import Strip
 from textual.widget import Widget
 
 from groundstation.state import LinkStatus, Role, StationSnapshot, VehicleSnapshot
@@ -76,8 +77,8 @@ def _polyline(canvas: BrailleCanvas, pts: list[tuple[float, float]], style: Styl
         canvas.line(x0, y0, x1, y1, style, every=every)
 
 
-def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[Text, float]:
-    """Render ``snap`` on a ``cols`` x ``rows`` cell canvas; returns the text and the metres per cell column."""
+def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[BrailleCanvas, float]:
+    """Draw ``snap`` on a ``cols`` x ``rows`` cell canvas; returns the canvas and the metres per cell column."""
     canvas = BrailleCanvas(cols, rows)
     proj = MapProjection(list(_extent_points(snap)), canvas.width_dots, canvas.height_dots)
     fence = [proj(n, e) for n, e in snap.geofence_ned_m]
@@ -94,7 +95,7 @@ def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[Text, float]:
     for v in snap.vehicles:
         if v.pos_ned_m is not None:
             canvas.text(*proj(v.pos_ned_m[0], v.pos_ned_m[1]), str(v.system_id), _vehicle_style(v))
-    return canvas.to_text(), 2 * proj.metres_per_dot
+    return canvas, 2 * proj.metres_per_dot
 
 
 def _fmt_scale(metres_per_col: float) -> str:
@@ -103,7 +104,7 @@ def _fmt_scale(metres_per_col: float) -> str:
 
 
 class MapView(Widget):
-    """Top-down map widget; call :meth:`show` with each new snapshot."""
+    """Top-down map widget; call :meth:`show` with each new snapshot. Renders line by line (no layout work)."""
 
     DEFAULT_CSS = """
     MapView { border: round $primary; border-title-align: left; border-subtitle-align: right; }
@@ -112,7 +113,7 @@ class MapView(Widget):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self._snap: StationSnapshot | None = None
-        self._text = Text("no positions yet", style="dim")
+        self._strips: list[Strip] = [Strip([Segment("no positions yet", Style(dim=True))])]
         self.border_title = "Map  N\u2191"
 
     def show(self, snap: StationSnapshot) -> None:
@@ -125,9 +126,12 @@ class MapView(Widget):
     def _redraw(self) -> None:
         if self._snap is None or next(iter(_extent_points(self._snap)), None) is None:
             return
-        self._text, metres_per_col = draw_map(self._snap, self.content_size.width, self.content_size.height)
+        canvas, metres_per_col = draw_map(self._snap, self.content_size.width, self.content_size.height)
+        base = self.rich_style
+        self._strips = [Strip([Segment(text, base + style if style else base) for text, style in runs])
+                        for runs in canvas.runs()]
         self.border_subtitle = f"{_fmt_scale(metres_per_col)}  [green]+[/] slot  [red]\u25cf[/] obstacle"
         self.refresh()
 
-    def render(self) -> Text:
-        return self._text
+    def render_line(self, y: int) -> Strip:
+        return self._strips[y] if y < len(self._strips) else Strip.blank(self.content_size.width)

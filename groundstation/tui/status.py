@@ -32,6 +32,13 @@ def status_text(snap: StationSnapshot, message: Text | str = "") -> Text:
 
 
 class StatusBar(Static):
+    """Two fixed lines; :meth:`show` repaints only when the text changed (never re-lays the screen out)."""
+
+    def show(self, text: Text) -> None:
+        if text != getattr(self, "_text", None):
+            self._text = text
+            self.update(text, layout=False)
+
     DEFAULT_CSS = "StatusBar { height: 2; background: $boost; padding: 0 1; text-wrap: nowrap; text-overflow: ellipsis; }"
 
 
