@@ -62,14 +62,15 @@ class ReferenceSamples:
 
 @dataclass(frozen=True)
 class _Blends:
-    """Ramps from 0 to 1: start (K,), duration (K,), linear (K,) bool (else smoothstep) and what each adds:
-    heading (K,), body slots (K, n, 2)."""
+    """Ramps ``u`` from 0 to 1: start (K,), duration (K,), linear (K,) bool (else smoothstep) and what each adds:
+    heading (K,) times ``u``, body slots (K, n, 2) times ``u`` plus a sideways bulge (K, n, 2) times sin(pi u)."""
 
     start_s: np.ndarray
     duration_s: np.ndarray
     linear: np.ndarray
     heading_rad: np.ndarray
     body_m: np.ndarray
+    bulge_m: np.ndarray
 
     def weights(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ramp values and their time derivatives, each (T, K)."""
@@ -152,7 +153,7 @@ class _Builder:
         self.t += abs(turn_rad) * radius / speed
 
     def blend(self, duration_s: float, heading_rad: float, body: np.ndarray, linear: bool = False) -> None:
-        self.blends.append((self.t, duration_s, linear, heading_rad, body))
+        self.blends.append((self.t, duration_s, linear, heading_rad, body, _bulge(self.body, body)))
 
     def run_formation(self, index: int, step: FormationStep) -> None:
         spacing = step.spacing_m if step.spacing_m is not None else self.mission.spacing_m
@@ -208,6 +209,30 @@ class _Builder:
             self.arc(self.pos + step.corner_radius_m * normal, step.corner_radius_m, turn, step.speed_mps)
 
 
+_BULGES = np.linspace(-0.5, 0.5, 21)
+
+
+def _bulge(start_m: np.ndarray | None, delta_m: np.ndarray) -> np.ndarray:
+    """Sideways offsets (n, 2) for a blend of body slots ``start_m`` by ``delta_m`` (n, 2).
+
+    Straight blends can make two slots meet (e.g. two vehicles swapping sides); each slot instead bows
+    sideways by ``k`` times its displacement turned 90 degrees, with the ``k`` in [-0.5, 0.5] that keeps the
+    slots (nearly) farthest apart over the blend, the smallest such.
+    """
+    perp = np.stack([-delta_m[:, 1], delta_m[:, 0]], axis=-1)
+    if start_m is None or not np.any(delta_m):
+        return np.zeros_like(delta_m)
+    u = np.linspace(0.0, 1.0, 101)[:, None, None, None]  # (U, 1, 1, 1)
+    k = _BULGES[None, :, None, None]  # (1, B, 1, 1)
+    slots = start_m + u * delta_m + np.sin(np.pi * u) * k * perp  # (U, B, n, 2)
+    gaps = np.linalg.norm(slots[:, :, :, None, :] - slots[:, :, None, :, :], axis=-1)
+    n = len(delta_m)
+    gaps[..., np.arange(n), np.arange(n)] = np.inf
+    closest = gaps.min(axis=(0, 2, 3))  # (B,)
+    good = _BULGES[closest >= 0.95 * closest.max()]
+    return good[np.argmin(np.abs(good))] * perp
+
+
 def _step_text(step: object, mission: Mission) -> str:
     if isinstance(step, TakeoffStep):
         return f"takeoff to {step.altitude_m or mission.altitude_m:g} m"
@@ -233,9 +258,7 @@ class Reference:
         cols = list(zip(*seg, strict=True))
         self._path = _Path(*(np.array(c, dtype=float) for c in cols))
         self._path = _Path(**{**self._path.__dict__, "is_arc": self._path.is_arc.astype(bool)})
-        start, duration, linear, heading, body = zip(*builder.blends, strict=True)
-        self._blends = _Blends(np.array(start), np.array(duration), np.array(linear), np.array(heading),
-                               np.array(body))
+        self._blends = _Blends(*(np.array(column) for column in zip(*builder.blends, strict=True)))
         self.formations: tuple[Formation, ...] = tuple(builder.formations)
         """Formations in force, in order; ``ReferenceSamples.formation_index`` points here."""
         self._formation_start_s = np.array(builder.formation_start_s)
@@ -285,8 +308,10 @@ class Reference:
         value, rate = self._blends.weights(t)
         heading = value @ self._blends.heading_rad
         heading_rate = rate @ self._blends.heading_rad
-        body = np.tensordot(value, self._blends.body_m, axes=1)  # (T, n, 2)
-        body_rate = np.tensordot(rate, self._blends.body_m, axes=1)
+        body = np.tensordot(value, self._blends.body_m, axes=1) + np.tensordot(  # (T, n, 2)
+            np.sin(np.pi * value), self._blends.bulge_m, axes=1)
+        body_rate = np.tensordot(rate, self._blends.body_m, axes=1) + np.tensordot(
+            np.pi * np.cos(np.pi * value) * rate, self._blends.bulge_m, axes=1)
         rot = np.moveaxis(rotation_ne(heading), -1, 0)  # (T, 2, 2)
         d_rot = rot @ np.array([[0.0, -1.0], [1.0, 0.0]])
         slots = np.einsum("tij,tnj->tni", rot, body) + center[:, None, :]

@@ -26,6 +26,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
+from groundstation.core import ROTATION_RULES, SHAPES, ControlParams
 from groundstation.errors import LinkError
 from groundstation.link.urls import parse_connection
 from groundstation.state import Role
@@ -33,7 +34,7 @@ from groundstation.state import Role
 PointNE = tuple[float, float]
 """A (north_m, east_m) pair in the common frame."""
 
-Shape = Literal["square", "triangle", "line"]
+Shape = Literal[SHAPES]  # type: ignore[valid-type]
 
 
 class StrictModel(BaseModel):
@@ -108,8 +109,9 @@ class Gains(StrictModel):
     """Rotational force gain zeta_1: |F_rot| = zeta_1 |F_rep| (0 switches the rotational force off)."""
     eta1: float = Field(1.0, gt=0)
     """Rotational force range: active within eta_1 times the influence radius."""
-    rotation_rule: Literal["combined", "paper", "clockwise", "counterclockwise"] = "combined"
-    """How the rotational force picks its side (``core.apf``): ``combined`` escapes between overlapping obstacles."""
+    rotation_rule: Literal[ROTATION_RULES] = ControlParams().rotation_rule  # type: ignore[valid-type]
+    """How the rotational force picks its turning side (``core.apf``): ``clockwise``, ``counterclockwise`` (every
+    obstacle turns the vehicle the same way: escapes overlapping obstacles) or ``paper`` (toward the target's side)."""
     separation_gain: float = Field(30.0, ge=0)
     """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
 

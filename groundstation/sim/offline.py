@@ -1,0 +1,160 @@
+"""Offline simulation of a mission with the pure core: 2-D double integrators (Zhang et al. 2024, Eqs. 13-15).
+
+The leaders' reference is sampled once for every time step (``Reference.sample``); each step then runs
+``core.control_accel`` and ``core.integrate`` for the whole fleet. Obstacles and the vehicle-vehicle separation
+force are zero beyond their influence distances, so they are left out of the call while no vehicle can be in range
+(a distance check repeated only when, at the fastest allowed speed, a vehicle could have come into range): the
+result is identical and the ~430 s paper run stays cheap.
+
+Metrics (``SimulationMetrics``): distances are horizontal, metres; "vehicle 1" is the first fleet entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.core import ControlParams, Obstacles, control_accel, integrate, pairwise_distances
+from groundstation.mission.convert import control_params, obstacles_ne
+from groundstation.mission.reference import Reference
+from groundstation.mission.schema import Mission
+from groundstation.state import Role
+
+
+@dataclass(frozen=True)
+class SimulationMetrics:
+    """Summary figures of one run (``asdict`` gives the JSON of ``groundstation simulate --json``)."""
+
+    duration_s: float  # simulated time
+    steps: int  # integration steps
+    compute_s: float  # wall time of the integration loop
+    min_separation_m: float  # smallest distance between two vehicles over the run
+    min_obstacle_distance_m: list[float]  # per obstacle: smallest vehicle distance to its centre (axis)
+    collisions: int  # (vehicle, obstacle) pairs that ever came inside the collision radius
+    final_distance_from_1_m: list[float]  # per vehicle, in fleet order: distance to vehicle 1 at the end
+    final_slot_error_m: float  # largest distance of a vehicle from its slot at the end
+    time_to_target_s: float | None  # first time from which every vehicle stays within tolerance of its final slot
+    follower_speed_mps: tuple[float, float]  # (min, max) follower speed after the first step
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Time histories (T samples, n vehicles in fleet order) and the metrics."""
+
+    t_s: np.ndarray  # (T,)
+    pos_ne_m: np.ndarray  # (T, n, 2)
+    vel_ne_mps: np.ndarray  # (T, n, 2)
+    slots_ne_m: np.ndarray  # (T, n, 2) reference slots
+    system_ids: tuple[int, ...]
+    leader_mask: np.ndarray  # (n,) bool
+    obstacles: Obstacles
+    path_ne_m: np.ndarray  # (k, 2) planned path of the formation centre
+    metrics: SimulationMetrics
+
+
+def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
+    """Run ``mission`` offline; ``rotation=False`` switches the rotational force off (zeta1 = 0)."""
+    settings = mission.simulation
+    reference = Reference.from_mission(mission)
+    duration = settings.duration_s or reference.duration_s + settings.settle_s
+    dt = settings.dt_s
+    t = np.arange(int(np.ceil(duration / dt - 1e-9)) + 1) * dt
+    ref = reference.sample(t)
+    params = control_params(mission, mass_kg=settings.mass_kg, **({} if rotation else {"zeta1": 0.0}))
+    obstacles = obstacles_ne(mission)
+    start = ref.slots_ne_m[0] if settings.initial_positions_ne_m is None else settings.initial_positions_ne_m
+    pos = np.zeros_like(ref.slots_ne_m)
+    vel = np.zeros_like(ref.slots_ne_m)
+    pos[0] = np.asarray(start, dtype=float)
+    began = time.perf_counter()
+    _run(pos, vel, ref.slots_ne_m, ref.slots_vel_ne_mps, ref.formation_index, reference, obstacles, params, dt)
+    compute_s = time.perf_counter() - began
+    leaders = np.array([v.role is Role.LEADER for v in mission.fleet])
+    metrics = _metrics(t, pos, vel, ref.slots_ne_m, leaders, obstacles, settings.target_tolerance_m, compute_s)
+    return SimulationResult(t, pos, vel, ref.slots_ne_m, tuple(v.system_id for v in mission.fleet), leaders,
+                            obstacles, reference.path_ne_m(), metrics)
+
+
+def _run(pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, slots_vel: np.ndarray, formation_index: np.ndarray,
+         reference: Reference, obstacles: Obstacles, params: ControlParams, dt: float) -> None:
+    """Fill ``pos``/``vel`` (T, n, 2) from their first rows, one core control step per time step."""
+    quiet = dataclasses.replace(params, separation_enabled=False)
+    none = Obstacles.empty()
+    fastest = max(params.v_max_mps, params.leader_speed_mps) * dt  # largest move in one step, metres
+    reach = obstacles.influence_radius_m * max(1.0, params.eta1)
+    obstacles_free_until = separation_free_until = 0  # before these steps, no vehicle can be in range
+    for k in range(len(pos) - 1):
+        p, v = pos[k], vel[k]
+        if k >= obstacles_free_until:
+            obstacles_free_until = k + _steps_out_of_range(_obstacle_gap_m(p, obstacles, reach), fastest)
+        if params.separation_enabled and k >= separation_free_until:
+            gap = _pair_gap_m(p) - params.separation_influence_m
+            separation_free_until = k + _steps_out_of_range(gap, 2 * fastest)
+        formation = reference.formations[formation_index[k]]
+        accel = control_accel(p, v, slots[k], slots_vel[k], formation,
+                              none if k < obstacles_free_until else obstacles,
+                              quiet if k < separation_free_until else params)
+        pos[k + 1], vel[k + 1] = integrate(p, v, accel, dt, params, formation.leader_mask)
+
+
+def _steps_out_of_range(gap_m: float, step_m: float) -> int:
+    """Steps during which a gap of ``gap_m`` cannot close when it shrinks by at most ``step_m`` per step."""
+    return int(min(gap_m / step_m, 1e9)) if gap_m > 0 else 0
+
+
+def _obstacle_gap_m(pos_ne_m: np.ndarray, obstacles: Obstacles, reach_m: np.ndarray) -> float:
+    """Smallest distance from a vehicle to the edge of an obstacle's range (negative inside); inf if none."""
+    if not len(obstacles):
+        return float("inf")
+    diff = pos_ne_m[:, None, :] - obstacles.centers_ne_m[None, :, :]
+    return float((np.sqrt(np.einsum("nmk,nmk->nm", diff, diff)) - reach_m).min())
+
+
+def _pair_gap_m(pos_ne_m: np.ndarray) -> float:
+    d = pairwise_distances(pos_ne_m)
+    return float(d[np.triu_indices(len(d), 1)].min()) if len(d) > 1 else float("inf")
+
+
+def _metrics(t: np.ndarray, pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, leaders: np.ndarray,
+             obstacles: Obstacles, tolerance_m: float, compute_s: float) -> SimulationMetrics:
+    n = pos.shape[1]
+    iu = np.triu_indices(n, 1)
+    diff = pos[:, :, None, :] - pos[:, None, :, :]
+    pair = np.sqrt(np.einsum("tijk,tijk->tij", diff, diff))[:, iu[0], iu[1]]
+    to_obstacle = np.linalg.norm(pos[:, :, None, :] - obstacles.centers_ne_m, axis=-1)  # (T, n, m)
+    inside = (to_obstacle < obstacles.collision_radius_m).any(axis=0)  # (n, m)
+    final_error = np.linalg.norm(pos - slots[-1], axis=-1).max(axis=1)  # (T,) from the final slots
+    away = np.nonzero(final_error > tolerance_m)[0]
+    arrived = None if len(away) and away[-1] == len(t) - 1 else float(t[away[-1] + 1] if len(away) else t[0])
+    speed = np.linalg.norm(vel[1:, ~leaders], axis=-1)
+    return SimulationMetrics(
+        duration_s=float(t[-1]),
+        steps=len(t) - 1,
+        compute_s=round(compute_s, 4),
+        min_separation_m=float(pair.min()) if pair.size else float("inf"),
+        min_obstacle_distance_m=[float(x) for x in to_obstacle.min(axis=(0, 1))],
+        collisions=int(inside.sum()),
+        final_distance_from_1_m=[float(x) for x in np.linalg.norm(pos[-1] - pos[-1, 0], axis=-1)],
+        final_slot_error_m=float(np.linalg.norm(pos[-1] - slots[-1], axis=-1).max()),
+        time_to_target_s=arrived,
+        follower_speed_mps=(float(speed.min()), float(speed.max())) if speed.size else (0.0, 0.0),
+    )
+
+
+def write_csv(result: SimulationResult, path: Path, every_s: float = 0.1) -> Path:
+    """Write the states every ``every_s`` seconds (all steps if coarser): t_s, then per vehicle <id>_north_m,
+    <id>_east_m, <id>_vn_mps, <id>_ve_mps, <id>_slot_north_m, <id>_slot_east_m."""
+    dt = float(result.t_s[1] - result.t_s[0]) if len(result.t_s) > 1 else every_s
+    rows = slice(None, None, max(1, int(round(every_s / dt))))
+    blocks = [result.pos_ne_m, result.vel_ne_mps, result.slots_ne_m]
+    per_vehicle = np.concatenate(blocks, axis=2)[rows]  # (T', n, 6)
+    table = np.column_stack([result.t_s[rows], per_vehicle.reshape(per_vehicle.shape[0], -1)])
+    names = ("north_m", "east_m", "vn_mps", "ve_mps", "slot_north_m", "slot_east_m")
+    header = ",".join(["t_s", *(f"{sid}_{name}" for sid in result.system_ids for name in names)])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, table, delimiter=",", header=header, comments="", fmt="%.3f")
+    return path

@@ -1,0 +1,32 @@
+# Zhang et al. 2024, Section 6.1.2 / Figs. 4c and 11: the APF local minimum in front of two overlapping obstacles.
+#
+# Three leaders hold a 20-m square; the follower (vehicle 4) starts 60 m south of its slot behind two obstacles
+# whose collision discs overlap (centres 6 m apart, across the straight line from the follower to its slot).
+# Without the rotational force (`groundstation simulate --no-rotation`, or zeta1: 0) the pair's push balances the
+# leaders' pull in the dent in front of the pair: a true (stable) local minimum, the follower stalls there even when
+# it starts 1 m off the line. With it (zeta1 = 0.05, every obstacle turning the vehicle clockwise) the follower
+# slides along the pair and reaches its slot without entering a collision disc.
+name: local-minimum-double
+description: "Section 6.1.2: a follower trapped in front of two overlapping obstacles escapes with the rotational force"
+altitude_m: 10
+spacing_m: 20
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543", role: follower}
+gains: {kp: 0.5, kv: 2.0, beta1: 30, zeta1: 0.05, rotation_rule: clockwise}
+limits: {max_speed_mps: 5, max_accel_mps2: 3, min_separation_m: 2}
+obstacles:
+  - {north_m: -40, east_m: 7, collision_radius_m: 5, influence_radius_m: 15}
+  - {north_m: -40, east_m: 13, collision_radius_m: 5, influence_radius_m: 15}
+simulation:
+  dt_s: 0.02
+  duration_s: 120
+  target_tolerance_m: 0.5
+  initial_positions_ne_m: [[10, -10], [10, 10], [-10, -10], [-70, 10]]   # follower 60 m south of its slot
+steps:
+  - takeoff
+  - formation: square            # slots (10, -10), (10, 10), (-10, -10), (-10, 10) around the origin
+  - hold: 120
+  - land
