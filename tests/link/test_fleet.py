@@ -1,0 +1,174 @@
+"""The fleet link against the emulator: the real MAVSDK 4 client over UDP loopback, judged by ground truth.
+
+One emulated swarm (system ids 11-14, so ids are not 1..n) serves the module; each test opens its own
+FleetLink and flies a vehicle no other test flies, so the tests stay independent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from groundstation.core.frames import GeodeticOrigin
+from groundstation.errors import CommandRefused, LinkError
+from groundstation.link import FleetLink, VehicleLinkSpec
+from sim_stub import Swarm, VehicleTruth, free_port_blocks, free_udp_ports
+
+LAYOUT_NE_M = [(0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (-5.0, 3.0)]  # distinct, so a mix-up shows
+
+
+@pytest.fixture(scope="module")
+def swarm() -> Iterator[Swarm]:
+    gcs, vehicles = free_port_blocks(4)
+    with Swarm(count=4, gcs_base_port=gcs, vehicle_base_port=vehicles, system_id_offset=10,
+               layout_ne_m=LAYOUT_NE_M) as swarm:
+        yield swarm
+
+
+def specs_of(swarm: Swarm) -> list[VehicleLinkSpec]:
+    return [VehicleLinkSpec(sid, f"udpin://127.0.0.1:{port}") for sid, port in zip(swarm.system_ids, swarm.gcs_ports)]
+
+
+def origin_of(swarm: Swarm) -> GeodeticOrigin:
+    """The emulator's truth frame: around its first vehicle's home."""
+    home = swarm.config.home
+    return GeodeticOrigin(home.lat_deg, home.lon_deg, home.alt_m)
+
+
+async def truth_until(swarm: Swarm, system_id: int, test: Callable[[VehicleTruth], bool], timeout_s: float,
+                      what: str) -> VehicleTruth:
+    """Poll the emulator's truth of one vehicle without blocking the event loop."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not test(truth := swarm.vehicle(system_id)):
+        assert loop.time() < deadline, f"vehicle {system_id}: {what} not reached in {timeout_s} s: {truth}"
+        await asyncio.sleep(0.1)
+    return truth
+
+
+async def take_off(fleet: FleetLink, swarm: Swarm, system_id: int, altitude_m: float) -> None:
+    await fleet.arm(system_id)
+    assert swarm.vehicle(system_id).armed
+    await fleet.takeoff(system_id, altitude_m)
+    await truth_until(swarm, system_id, lambda t: t.altitude_m > altitude_m - 0.3, 20, "takeoff altitude")
+
+
+async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(swarm: Swarm) -> None:
+    # a stranger (system id 21) far away sends to vehicle 11's port, as PX4 instances >= 10 share 14549
+    stranger_port = free_udp_ports(1)
+    with Swarm(count=1, gcs_base_port=swarm.gcs_ports[0], vehicle_base_port=stranger_port, system_id_offset=20,
+               layout_ne_m=[(60.0, 60.0)]):
+        shuffled = [specs_of(swarm)[i] for i in (2, 0, 3, 1)]
+        async with FleetLink(shuffled, origin=origin_of(swarm)) as fleet:
+            await fleet.connect(timeout_s=10, require_healthy=True)
+            assert sorted(fleet.all_telemetry()) == [11, 12, 13, 14]
+            for _ in range(5):  # positions stay each vehicle's own while the stranger streams
+                for truth in swarm.truth():
+                    telemetry = fleet.telemetry(truth.system_id)
+                    assert telemetry.pos_ned_m is not None
+                    error_m = np.linalg.norm(telemetry.pos_ned_m - np.array(truth.pos_ned_m))
+                    assert error_m < 0.5, f"vehicle {truth.system_id} at {telemetry.pos_ned_m}, truly {truth.pos_ned_m}"
+                    assert telemetry.health_ok and telemetry.flight_mode == "HOLD" and not telemetry.armed
+                await asyncio.sleep(0.1)
+            with pytest.raises(LinkError, match="vehicle 21 is not in this fleet"):
+                fleet.telemetry(21)
+
+
+async def test_default_origin_is_the_first_vehicles_home(swarm: Swarm) -> None:
+    async with FleetLink(specs_of(swarm)[1:]) as fleet:  # vehicle 12 first: its home is 4 m north of 11's
+        await fleet.connect(timeout_s=10)
+        assert fleet.origin is not None
+        for truth in swarm.truth()[1:]:
+            expected_m = np.array(truth.pos_ned_m) - np.array([4.0, 0.0, 0.0])
+            assert np.linalg.norm(fleet.telemetry(truth.system_id).pos_ned_m - expected_m) < 0.5
+
+
+async def test_a_missing_vehicle_is_named_with_its_connection(swarm: Swarm) -> None:
+    nobody = free_udp_ports(1)
+    specs = [*specs_of(swarm), VehicleLinkSpec(15, f"udpin:127.0.0.1:{nobody}")]
+    async with FleetLink(specs) as fleet:
+        with pytest.raises(LinkError, match=f"vehicle 15 not found on udpin://127.0.0.1:{nobody}"):
+            await fleet.connect(timeout_s=3)
+        assert fleet.telemetry(11).connected  # the others were found
+
+
+async def test_a_second_station_on_the_same_ports_is_refused(swarm: Swarm) -> None:
+    async with FleetLink(specs_of(swarm)) as first:
+        await first.connect(timeout_s=10)
+        with pytest.raises(LinkError, match=f"UDP port {swarm.gcs_ports[0]} .* already in use"):
+            async with FleetLink(specs_of(swarm)):
+                pass
+        before_s = first.telemetry(11).position_time_s
+        await first.wait_until(lambda t: t.position_time_s > before_s, 11, 2, "fresh position")  # traffic kept
+
+
+async def test_a_taken_port_is_refused_before_connecting() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
+        squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        squatter.bind(("0.0.0.0", 0))
+        port = squatter.getsockname()[1]
+        with pytest.raises(LinkError, match=f"UDP port {port}"):
+            async with FleetLink([VehicleLinkSpec(1, f"udpin://127.0.0.1:{port}")]):
+                pass
+
+
+async def test_arm_takeoff_hold_land_confirmed_by_truth(swarm: Swarm) -> None:
+    async with FleetLink(specs_of(swarm)) as fleet:
+        await fleet.connect(timeout_s=10, require_healthy=True)
+        await take_off(fleet, swarm, 12, 3.0)
+        await fleet.hold(12)
+        assert swarm.vehicle(12).mode == "AUTO.LOITER"
+        assert fleet.telemetry(12).in_air
+        await fleet.land(12)
+        await truth_until(swarm, 12, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
+        await fleet.wait_until(lambda t: not t.armed and t.landed_state == "ON_GROUND", 12, 5, "disarmed on ground")
+
+
+async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
+    swarm.inject(13, "refuse_arming", reason="Preflight Fail: baro missing")
+    try:
+        async with FleetLink(specs_of(swarm)) as fleet:
+            await fleet.connect(timeout_s=10)
+            with pytest.raises(CommandRefused) as refused:
+                await fleet.arm(13)
+        assert refused.value.system_id == 13 and refused.value.command == "arm"
+        assert "Preflight Fail: baro missing" in refused.value.reason
+        assert not swarm.vehicle(13).armed
+    finally:
+        swarm.inject(13, "allow_arming")
+
+
+async def test_offboard_velocity_moves_the_vehicle_while_another_link_is_down(swarm: Swarm) -> None:
+    async with FleetLink(specs_of(swarm)) as fleet:
+        await fleet.connect(timeout_s=10, require_healthy=True)
+        with pytest.raises(CommandRefused, match="no velocity setpoint sent yet"):
+            await fleet.start_offboard(14)
+        await take_off(fleet, swarm, 14, 3.0)
+        swarm.inject(13, "link_down")
+        try:
+            fleet.send_velocity_ned_nowait(14, (1.0, 0.0, 0.0), 0.0)
+            await fleet.start_offboard(14)
+            assert swarm.vehicle(14).mode == "OFFBOARD"
+            start = swarm.vehicle(14).pos_ned_m
+            for _ in range(60):  # 3 s at 20 Hz, to both vehicles: the dead link must not matter
+                fleet.send_velocity_ned_nowait(14, (1.0, 0.0, 0.0), 0.0)
+                fleet.send_velocity_ned_nowait(13, (0.0, 0.0, 0.0), 0.0)
+                await asyncio.sleep(0.05)
+            moved = swarm.vehicle(14)
+            assert moved.mode == "OFFBOARD"
+            assert moved.pos_ned_m[0] - start[0] > 2.0, f"moved from {start} to {moved.pos_ned_m}"
+            assert abs(moved.pos_ned_m[1] - start[1]) < 0.3
+            assert math.isclose(moved.vel_ned_mps[0], 1.0, abs_tol=0.2)
+            assert fleet.setpoint_age_s(14) < 0.5
+            await fleet.wait_until(lambda t: not t.connected, 13, 5, "vehicle 13 shown lost")
+            await fleet.stop_offboard(14)
+            assert swarm.vehicle(14).mode == "AUTO.LOITER"
+            await fleet.land(14)
+            await truth_until(swarm, 14, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
+        finally:
+            swarm.inject(13, "link_up")
