@@ -153,3 +153,11 @@ def _expected(kind: str, ctx: dict[str, Any]) -> str | None:
 def _from_issue(issue: Issue, lines: dict[Loc, int], file: str) -> MissionError:
     return MissionError(issue.message, file=file, line=_line(issue.loc, lines), field=format_field(issue.loc),
                         expected=issue.expected)
+
+
+def summary_line(mission: Mission) -> str:
+    """One line describing a valid mission, for ``groundstation check``."""
+    leaders = len(mission.leader_indices)
+    kinds = ", ".join(step.kind for step in mission.steps)
+    return (f"'{mission.name}': {len(mission.fleet)} vehicles ({leaders} leaders), {len(mission.obstacles)} "
+            f"obstacle(s), {len(mission.steps)} steps ({kinds})")

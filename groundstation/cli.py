@@ -1,0 +1,67 @@
+"""Command line: ``groundstation <command>``; each command is a thin call into the package.
+
+User mistakes (a bad mission file, an impossible formation) print one clear message per problem on stderr and
+exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import click
+
+from groundstation import __version__
+from groundstation.errors import GroundStationError, MissionErrors
+
+MISSION = click.argument("mission", type=click.Path(dir_okay=False, path_type=Path))
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn the package's own errors into stderr lines and exit status 2."""
+    try:
+        yield
+    except MissionErrors as exc:
+        for error in exc.errors:
+            click.echo(str(error), err=True)
+        sys.exit(2)
+    except GroundStationError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="groundstation")
+def main() -> None:
+    """Ground-control station for a PX4 quadcopter swarm flying in affine formation around obstacles."""
+
+
+@main.command()
+@MISSION
+def check(mission: Path) -> None:
+    """Validate a mission file; print every problem (file:line: field: ...) or a short OK summary."""
+    from groundstation.mission.loader import load_mission, summary_line
+
+    with user_errors():
+        click.echo(f"OK {mission}: {summary_line(load_mission(mission))}")
+
+
+@main.command()
+@MISSION
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object (the summary) on stdout.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Directory for states.csv and the PNG plots [default: out/<mission name>].")
+@click.option("--no-rotation", is_flag=True, help="Switch the rotational force off (zeta1 = 0) for comparison.")
+def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bool) -> None:
+    """Fly a mission offline with the pure control core; write states.csv and plots, print the metrics."""
+    from groundstation.mission.loader import load_mission
+    from groundstation.sim.report import format_summary, simulate_to_files
+
+    with user_errors():
+        loaded = load_mission(mission)
+        summary = simulate_to_files(loaded, out_dir or Path("out") / loaded.name, rotation=not no_rotation)
+    click.echo(json.dumps(summary) if as_json else format_summary(summary))
