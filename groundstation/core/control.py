@@ -40,16 +40,18 @@ class ControlParams:
     leader_kp: float = 1.0  # leader position gain toward its slot (1/s^2)
     leader_kv: float = 2.0  # leader velocity gain toward its slot velocity (1/s)
     v_min_mps: float = 0.0  # follower minimum speed (a moving follower is not slowed below it)
-    v_max_mps: float = 5.0  # follower maximum speed
-    leader_speed_mps: float = 5.0  # leader maximum speed
+    v_max_mps: float = 3.0  # follower maximum speed
+    leader_speed_mps: float = 3.0  # leader maximum speed
     a_max_mps2: float = 3.0  # acceleration limit (norm of the horizontal command)
     beta1: float = 30.0  # repulsion gain (m/s^2 per unit mass at mid-band / 1): |F| = beta1 (1/s - 1)^2
     zeta1: float = 0.5  # rotational force gain: |F_rot| = zeta1 |F_rep| (dimensionless); paper: 0.05 (see apf)
     eta1: float = 1.0  # rotational force active within eta1 * influence radius (dimensionless, > 0)
     rotation_rule: str = "clockwise"  # "clockwise", "counterclockwise" or "paper" (see apf)
-    separation_enabled: bool = True  # vehicle-vehicle repulsion safety net
-    separation_min_m: float = 1.0  # distance at which the separation force becomes unbounded
-    separation_influence_m: float = 3.0  # separation force is zero beyond this distance
+    # Vehicle-vehicle repulsion safety net. Like the obstacle bands, it only holds when two vehicles closing at
+    # full speed can brake within the band: (influence - min) * 0.75 > v_max^2 / (2 a_max).
+    separation_enabled: bool = True
+    separation_min_m: float = 1.5  # distance at which the separation force becomes unbounded
+    separation_influence_m: float = 4.0  # separation force is zero beyond this distance
     separation_gain: float = 30.0  # separation gain, same shape as beta1 (m/s^2 per unit mass)
 
     def __post_init__(self) -> None:

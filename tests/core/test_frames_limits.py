@@ -1,0 +1,68 @@
+"""Geodetic <-> common NED frame, geofence lookahead, separation checks."""
+
+import numpy as np
+import pytest
+
+from groundstation.core import (
+    GeodeticOrigin,
+    Geofence,
+    breach_within,
+    geodetic_to_ned,
+    inside_geofence,
+    min_separation,
+    ned_to_geodetic,
+    pairwise_distances,
+)
+from groundstation.errors import FormationError
+
+ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL default home
+
+
+def test_geodetic_to_ned_offsets_and_round_trip():
+    ned = geodetic_to_ned([47.397742 + 0.001, 47.397742], [8.545594, 8.545594 + 0.001], [488.0, 478.0], ORIGIN)
+    assert ned.shape == (2, 3)
+    assert ned[0, 0] == pytest.approx(111.2, abs=0.5) and abs(ned[0, 1]) < 1e-6  # 0.001 deg north ~ 111 m
+    assert ned[1, 1] == pytest.approx(75.3, abs=0.5) and ned[1, 2] == pytest.approx(10.0, abs=0.01)  # 10 m lower
+    lat, lon, alt = ned_to_geodetic(ned, ORIGIN)
+    assert np.allclose(lat, [47.398742, 47.397742], atol=1e-9)
+    assert np.allclose(lon, [8.545594, 8.546594], atol=1e-9)
+    assert np.allclose(alt, [488.0, 478.0], atol=1e-6)
+
+
+SQUARE = Geofence(polygon_ne_m=np.array([[-50, -50], [-50, 50], [50, 50], [50, -50.0]]), min_alt_m=2.0,
+                  max_alt_m=30.0)
+
+
+def test_polygon_and_altitude_fence():
+    pos = np.array([[0, 0, -10.0], [60, 0, -10], [0, -55, -10], [0, 0, -1], [0, 0, -31], [49, 49, -29]])
+    assert inside_geofence(pos, SQUARE).tolist() == [True, False, False, False, False, True]
+
+
+def test_concave_polygon():
+    l_shape = Geofence(polygon_ne_m=np.array([[0, 0], [0, 20], [10, 20], [10, 10], [20, 10], [20, 0.0]]))
+    pts = np.array([[5, 5, 0], [15, 15, 0], [15, 5, 0], [5, 15, 0.0]])
+    assert inside_geofence(pts, l_shape).tolist() == [True, False, True, True]
+
+
+def test_breach_within_lookahead():
+    pos = np.array([[40, 0, -10.0], [40, 0, -10], [0, 0, -10], [0, 0, -10]])
+    vel = np.array([[5, 0, 0.0], [-5, 0, 0], [0, 0, 0], [0, 0, 8]])  # last one descends 8 m/s
+    assert breach_within(pos, vel, SQUARE, 3.0).tolist() == [True, False, False, True]
+    circle = Geofence(radius_m=100.0)
+    assert breach_within(pos, vel * 20, circle, 1.0).tolist() == [True, False, False, False]
+
+
+def test_bad_geofence_is_refused():
+    with pytest.raises(FormationError, match="exactly one"):
+        Geofence()
+    with pytest.raises(FormationError, match="at least 3"):
+        Geofence(polygon_ne_m=np.array([[0, 0], [1, 1.0]]))
+    with pytest.raises(FormationError, match="min altitude"):
+        Geofence(radius_m=5.0, min_alt_m=10.0, max_alt_m=5.0)
+
+
+def test_pairwise_distances_and_min_separation():
+    pos = np.array([[0, 0.0], [3, 4], [0, 10]])
+    assert np.allclose(pairwise_distances(pos), [[0, 5, 10], [5, 0, np.hypot(3, 6)], [10, np.hypot(3, 6), 0]])
+    assert min_separation(pos) == pytest.approx(5.0)
+    assert min_separation(pos[:1]) == float("inf")
