@@ -81,12 +81,11 @@ class MissionRunner:
     async def cancel(self, reason: str = "aborted", *, state: str = "aborted") -> None:
         """End a running mission (no-op when none runs, or when called from the mission itself)."""
         task = self._task
-        if self.state not in RUNNING or task is None:
+        if self.state not in RUNNING or task is None or task is asyncio.current_task():
             return
         self._finish(state, reason)
-        if task is not asyncio.current_task():
-            task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
 
     async def wait(self) -> MissionResult:
         """Wait for the mission to end; its result (also when it was aborted or failed)."""

@@ -83,7 +83,6 @@ class Station:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._formation_active = False
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
-        self._setpoints_sent = asyncio.Event()
         self._stall_pending: float | None = None  # clock() of a watchdog stop not yet reported by the loop
         self._runner = MissionRunner(self, mission)
         self._telemetry: dict[int, VehicleTelemetry] = {}
@@ -169,6 +168,7 @@ class Station:
             return "not connected"
         if command.startswith("mission_"):
             return self._runner.check(command)
+        self._telemetry = self.link.all_telemetry()  # fresh: a command may have just changed it
         ids = self._targets(system_id)
         tel = {i: self._telemetry.get(i) for i in ids}
         lost = [i for i in ids if self._failsafe.status(i) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]
@@ -239,11 +239,10 @@ class Station:
         self._guidance.begin(self._positions(), self._velocities(), mission=mission)
         self._failsafe.reset()
         self._streaming = set(self._ids)
-        self._setpoints_sent.clear()
         self._formation_active = True
         self._watchdog.enabled = True
         try:
-            await asyncio.wait_for(self._setpoints_sent.wait(), timeout=2.0)
+            await asyncio.wait_for(self._wait_streaming(), timeout=2.0)
             await self._each("formation_start", None, self.link.start_offboard, checked=True,
                              done=f"flying in {self._guidance.formation_name} formation")  # fmt: skip
         except (CommandRefused, TimeoutError) as exc:
@@ -251,6 +250,11 @@ class Station:
             if isinstance(exc, TimeoutError):
                 self._refuse("formation_start", None, "the control loop sent no setpoint within 2 s")
             raise
+
+    async def _wait_streaming(self) -> None:
+        """Until MAVSDK has accepted a formation setpoint for every vehicle (offboard needs one streaming)."""
+        while not all(self.link.setpoint_age_s(i) < 0.5 for i in self._ids):
+            await asyncio.sleep(0.01)
 
     async def stop_formation(self) -> None:
         """Stop streaming setpoints; every vehicle goes to HOLD where it is."""
@@ -427,8 +431,6 @@ class Station:
             for k, sid in enumerate(self._ids):
                 if sid in self._streaming:
                     self.link.send_velocity_ned_nowait(sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k]))
-            if self._streaming:
-                self._setpoints_sent.set()
             self._track_formation_error(out.slot_error_m, active)
         for action in actions:
             self._apply_failsafe(action)

@@ -1,0 +1,218 @@
+"""``groundstation fly``: fly a mission without the TUI; progress on stderr at ~1 Hz, a summary at the end.
+
+With ``--sim`` the emulator is started first as a **subprocess** (``python -m sim_stub``; groundstation never
+imports it) for the mission's fleet, on the mission's ports when they are free (else on free ones), with the
+mission's ``sim:`` start layout. Ctrl-C in flight aborts the mission: every vehicle holds, then a clean exit.
+Exit code: 0 when every step was done, 1 when the mission failed or was refused, 130 after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import random
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, TextIO
+
+from groundstation.errors import GroundStationError
+from groundstation.link.urls import parse_connection
+from groundstation.mission.schema import Mission
+from groundstation.state import MissionResult, StationSnapshot
+from groundstation.station import Station
+
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+SIM_READY_TIMEOUT_S = 30.0
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
+
+
+def with_gcs_ports(mission: Mission, gcs_base_port: int) -> Mission:
+    """The mission with vehicle i listening on ``udpin://127.0.0.1:<gcs_base_port + i>``."""
+    fleet = [v.model_copy(update={"connection": f"udpin://127.0.0.1:{gcs_base_port + i}"})
+             for i, v in enumerate(mission.fleet)]  # fmt: skip
+    return mission.model_copy(update={"fleet": fleet})
+
+
+def _ports_free(ports: list[int]) -> bool:
+    socks = []
+    try:
+        for port in ports:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind(("127.0.0.1", port))
+    except OSError:
+        return False
+    finally:
+        for s in socks:
+            s.close()
+    return True
+
+
+def free_udp_block(n: int, *, avoid: set[int] = frozenset()) -> int:  # type: ignore[assignment]
+    """First port of ``n`` consecutive free UDP ports on 127.0.0.1 (none of them in ``avoid``)."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - n)
+        block = list(range(base, base + n))
+        if not avoid.intersection(block) and _ports_free(block):
+            return base
+    raise GroundStationError(f"no {n} consecutive free UDP ports found on 127.0.0.1")
+
+
+def _mission_gcs_base(mission: Mission) -> int | None:
+    """The mission's first udpin port when the fleet listens on consecutive local ports, else None."""
+    ports = [parse_connection(v.connection).listen_port for v in mission.fleet]
+    if None in ports or ports != list(range(ports[0], ports[0] + len(ports))):  # type: ignore[operator]
+        return None
+    return ports[0]
+
+
+def sim_command(mission: Mission, gcs_base_port: int, vehicle_base_port: int, truth_log: Path | None) -> list[str]:
+    """``python -m sim_stub ...`` for the mission's fleet (system ids must be consecutive)."""
+    ids = [v.system_id for v in mission.fleet]
+    if ids != list(range(ids[0], ids[0] + len(ids))):
+        raise GroundStationError(f"--sim needs consecutive system ids in the fleet, got {ids}")
+    sim = mission.sim
+    if sim.home is not None:
+        home = (sim.home.lat_deg, sim.home.lon_deg, sim.home.alt_m)
+    elif mission.origin is not None:
+        home = (mission.origin.lat_deg, mission.origin.lon_deg, mission.origin.alt_m)
+    else:
+        home = PX4_SITL_HOME
+    layout = ";".join(f"{n:g},{e:g}" for n, e in sim.start_offsets_ne_m) if sim.start_offsets_ne_m else (
+        f"line:{sim.start_spacing_m:g}")  # fmt: skip
+    cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(len(ids)), "--gcs-base-port", str(gcs_base_port),
+           "--vehicle-base-port", str(vehicle_base_port), "--sysid-offset", str(ids[0] - 1),
+           "--home", ",".join(f"{x:.7f}" for x in home), "--layout", layout, "--quiet"]  # fmt: skip
+    if truth_log is not None:
+        cmd += ["--truth-log", str(truth_log)]
+    return cmd
+
+
+@contextmanager
+def sim_subprocess(cmd: list[str], vehicles: int) -> Iterator[subprocess.Popen[str]]:
+    """Start the emulator, wait until every vehicle is ready, and always stop it (SIGINT, then kill)."""
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)  # fmt: skip  (own session: Ctrl-C is ours)
+    try:
+        ready = 0
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            ready += line.startswith("vehicle ")
+            if ready >= vehicles:
+                break
+        if ready < vehicles:
+            err = proc.stderr.read() if proc.stderr else ""
+            raise GroundStationError(f"the emulator did not start: {err.strip().splitlines()[-1:] or proc.poll()}")
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+def progress_line(snap: StationSnapshot) -> str:
+    """One ~1 Hz progress line: mission step, formation error, min separation, loop lateness."""
+
+    def metres(x: float | None) -> str:
+        return "-" if x is None else f"{x:.2f} m"
+
+    lo = snap.loop
+    return (f"{snap.mission_state:8} {snap.mission_step or '-':32} formation error {metres(snap.formation_error_m):>8}"
+            f"  min sep {metres(snap.min_separation_m):>8}  loop p99 {lo.lateness_p99_s * 1e3:5.1f} ms"
+            f" ({lo.overruns} overruns)")  # fmt: skip
+
+
+async def fly_mission(mission: Mission, *, log_path: Path | None, progress: TextIO | None) -> tuple[int, dict[str, Any]]:
+    """Connect, run the mission, report progress; (exit code, summary). Ctrl-C: all hold, clean exit."""
+    loop = asyncio.get_running_loop()
+    interrupted = asyncio.Event()
+    loop.add_signal_handler(signal.SIGINT, interrupted.set)
+    try:
+        async with Station(mission, log_path=log_path, on_event=_printer(progress)) as station:
+            await station.connect()
+            await station.run_mission()
+            waiter = asyncio.ensure_future(station.wait_mission())
+            stop = asyncio.ensure_future(interrupted.wait())
+            while not waiter.done() and not interrupted.is_set():
+                await asyncio.wait({waiter, stop}, timeout=1.0, return_when=asyncio.FIRST_COMPLETED)
+                if progress is not None and not waiter.done():
+                    print(progress_line(station.snapshot()), file=progress, flush=True)
+            if interrupted.is_set() and not waiter.done():
+                await station.abort_mission()
+            result: MissionResult = await waiter
+            stop.cancel()
+            summary = {**asdict(result), "interrupted": interrupted.is_set(), "loop": asdict(station.snapshot().loop),
+                       "log": None if log_path is None else str(log_path)}  # fmt: skip
+    finally:
+        loop.remove_signal_handler(signal.SIGINT)
+    code = EXIT_INTERRUPTED if interrupted.is_set() else EXIT_OK if result.ok else EXIT_FAILED
+    return code, summary
+
+
+def _printer(stream: TextIO | None):  # type: ignore[no-untyped-def]
+    if stream is None:
+        return None
+
+    def show(event) -> None:  # type: ignore[no-untyped-def]
+        if event.kind != "link" or event.level != "info":
+            who = f"vehicle {event.system_id}: " if event.system_id is not None and str(event.system_id) not in event.text else ""
+            print(f"[{event.level}] {who}{event.text}", file=stream, flush=True)
+
+    return show
+
+
+def run_fly(
+    mission: Mission,
+    *,
+    sim: bool,
+    json_out: bool,
+    log_path: Path | None,
+    gcs_base_port: int | None,
+    sim_truth_log: Path | None = None,
+    out: TextIO = sys.stdout,
+    err: TextIO = sys.stderr,
+) -> int:
+    """The ``fly`` command's body; returns the exit code. GroundStationError is left to the CLI to print."""
+    if gcs_base_port is not None:
+        mission = with_gcs_ports(mission, gcs_base_port)
+    if not sim:
+        code, summary = asyncio.run(fly_mission(mission, log_path=log_path, progress=err))
+    else:
+        n = len(mission.fleet)
+        base = gcs_base_port or _mission_gcs_base(mission)
+        if base is None or not _ports_free(list(range(base, base + n))):
+            base = free_udp_block(n)
+            mission = with_gcs_ports(mission, base)
+        vehicle_base = free_udp_block(n, avoid=set(range(base, base + n)))
+        with sim_subprocess(sim_command(mission, base, vehicle_base, sim_truth_log), n):
+            code, summary = asyncio.run(fly_mission(mission, log_path=log_path, progress=err))
+    if json_out:
+        print(json.dumps(summary), file=out)
+    else:
+        print(_summary_text(summary), file=out)
+    return code
+
+
+def _summary_text(s: dict[str, Any]) -> str:
+    def fmt(x: float | None, unit: str) -> str:
+        return "-" if x is None else f"{x:.2f} {unit}"
+
+    head = "interrupted: all vehicles hold" if s["interrupted"] else f"mission {s['state']}: {s['reason']}"
+    return (f"{head}\n  steps {s['steps_done']}/{s['steps_total']} in {s['duration_s']:.1f} s; "
+            f"min separation {fmt(s['min_separation_m'], 'm')}; max formation error (settled) "
+            f"{fmt(s['max_formation_error_m'], 'm')}; loop p99 lateness {s['loop']['lateness_p99_s'] * 1e3:.1f} ms, "
+            f"{s['loop']['overruns']} overruns" + (f"\n  flight log: {s['log']}" if s["log"] else ""))  # fmt: skip
