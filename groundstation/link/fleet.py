@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 import time
 import weakref
 from collections.abc import Awaitable, Callable, Sequence
@@ -37,6 +38,7 @@ STATUS_TEXT_LOOKBACK_S = 0.5  # a STATUSTEXT this long before the command starte
 DISCOVERY_POLL_S = 0.5  # re-list systems at least this often while connecting
 
 _LOG_LEVEL = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
+_log_links: list[FleetLink] = []  # open links; MAVSDK's log subscription is process-global
 # the executor each loop got from us and its size
 _executors: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, tuple[ThreadPoolExecutor, int]] = (
     weakref.WeakKeyDictionary()
@@ -122,7 +124,9 @@ class FleetLink:
         """Create the GROUND_STATION ``Mavsdk``, silence its stdout logging, add one connection per vehicle."""
         self._loop = asyncio.get_running_loop()
         _ensure_executor(self._loop, max(32, 8 + 4 * len(self._vehicles)))
-        log_subscribe(self._on_mavsdk_log)
+        if not _log_links:
+            log_subscribe(_route_mavsdk_log)
+        _log_links.append(self)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             for vehicle in self._vehicles.values():
@@ -155,7 +159,10 @@ class FleetLink:
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None
-        log_unsubscribe()
+        if self in _log_links:
+            _log_links.remove(self)
+            if not _log_links:
+                log_unsubscribe()
 
     async def connect(self, timeout_s: float = 10.0, require_healthy: bool = False) -> None:
         """Wait until every expected system id is discovered, set telemetry rates and fix the shared origin.
@@ -297,14 +304,11 @@ class FleetLink:
     async def start_offboard(self, system_id: int) -> None:
         """Switch to OFFBOARD; needs a setpoint sent first (``send_velocity_ned_nowait``); confirmed from telemetry."""
         vehicle, plugins = self._bound(system_id)
-        if vehicle.pending_setpoint is None and vehicle.last_setpoint is None:
-            raise CommandRefused("no velocity setpoint sent yet", system_id=system_id, command="offboard")
         await self._flush_setpoints(vehicle)
         setpoint = vehicle.last_setpoint
         if setpoint is None:
-            raise CommandRefused(
-                f"setpoint not accepted: {vehicle.send_error}", system_id=system_id, command="offboard"
-            )
+            why = f" ({vehicle.send_error})" if vehicle.send_error else ""
+            raise CommandRefused(f"no velocity setpoint sent yet{why}", system_id=system_id, command="offboard")
         try:
             await self._command(vehicle, "offboard", plugins.offboard.start)
         except CommandRefused as refused:
@@ -343,24 +347,23 @@ class FleetLink:
             )
 
     def halt_from_thread(self, system_ids: Sequence[int]) -> None:
-        """Zero velocity, then HOLD, for each vehicle, through MAVSDK's blocking API on the CALLING thread.
+        """Zero velocity, then HOLD, for each vehicle, through MAVSDK's blocking API, off the asyncio loop.
 
         For the station's watchdog thread: it never touches the asyncio loop (which may be the thing that is
-        stuck). Errors are swallowed: this is the last resort, and each vehicle is tried regardless.
+        stuck). Errors are swallowed: this is the last resort, and each vehicle is tried regardless; the HOLD
+        commands go out in parallel, so one silent vehicle (2 s timeout) does not delay the others.
         """
-        bound = [v for sid in system_ids if (v := self._vehicles.get(sid)) is not None and v.plugins is not None]
-        for vehicle in bound:
+        bound = [(v, v.plugins) for sid in system_ids if (v := self._vehicles.get(sid)) and v.plugins is not None]
+        # the asyncio wrappers keep their blocking plugin in ``_plugin`` (mavsdk 4.1)
+        for vehicle, plugins in bound:
             vehicle.pending_setpoint = None
             yaw = vehicle.last_setpoint.yaw_deg if vehicle.last_setpoint is not None else 0.0
-            try:  # the asyncio wrappers keep their blocking plugin in ``_plugin`` (mavsdk 4.1)
-                vehicle.plugins.offboard._plugin.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, yaw))
-            except MavsdkError:
-                pass
-        for vehicle in bound:
-            try:
-                vehicle.plugins.action._plugin.hold()
-            except MavsdkError:
-                pass
+            _ignore_mavsdk_error(plugins.offboard._plugin.set_velocity_ned, VelocityNedYaw(0, 0, 0, yaw))
+        holds = [threading.Thread(target=_ignore_mavsdk_error, args=(p.action._plugin.hold,)) for _, p in bound]
+        for thread in holds:
+            thread.start()
+        for thread in holds:
+            thread.join()
 
     def setpoint_age_s(self, system_id: int) -> float:
         """Seconds since MAVSDK last accepted a setpoint for this vehicle (inf if never)."""
@@ -509,18 +512,24 @@ class FleetLink:
         level = "error" if severity >= StatusTextType.ERROR else "warning" if severity >= StatusTextType.WARNING else "info"
         self._emit("statustext", item.text, cache.system_id, level)
 
-    def _on_mavsdk_log(self, level: LogLevel, message: str, _file: str | None, _line: int) -> bool:
-        """Swallow MAVSDK's stdout logging; WARN/ERROR lines become events. Runs on MAVSDK's threads."""
+    def _log_to_events(self, level: LogLevel, message: str) -> None:
+        """A MAVSDK WARN/ERROR line becomes an event; called on MAVSDK's threads."""
         if level in _LOG_LEVEL and self._loop is not None:
             try:
                 self._loop.call_soon_threadsafe(self._emit, "link", f"MAVSDK: {message}", None, _LOG_LEVEL[level])
             except RuntimeError:  # the loop is already closed
                 pass
-        return True
 
     def _emit(self, kind: str, text: str, system_id: int | None, level: str) -> None:
         if self._on_event is not None:
             self._on_event(Event(time_s=self._clock(), kind=kind, text=text, system_id=system_id, level=level))
+
+
+def _route_mavsdk_log(level: LogLevel, message: str, _file: str | None, _line: int) -> bool:
+    """Swallow MAVSDK's stdout logging (pitfall 18); hand each line to the open links."""
+    for link in list(_log_links):
+        link._log_to_events(level, message)
+    return True
 
 
 def _ensure_executor(loop: asyncio.AbstractEventLoop, workers: int) -> None:
@@ -533,6 +542,13 @@ def _ensure_executor(loop: asyncio.AbstractEventLoop, workers: int) -> None:
     _executors[loop] = (executor, workers)
     if previous is not None:
         previous.shutdown(wait=False)
+
+
+def _ignore_mavsdk_error(call: Callable[..., object], *args: object) -> None:
+    try:
+        call(*args)
+    except MavsdkError:
+        pass
 
 
 def _ids(ids: Sequence[int] | dict[int, Any]) -> str:

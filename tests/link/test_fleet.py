@@ -143,32 +143,42 @@ async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
         swarm.inject(13, "allow_arming")
 
 
-async def test_offboard_velocity_moves_the_vehicle_while_another_link_is_down(swarm: Swarm) -> None:
+async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm: Swarm) -> None:
+    velocities = {11: (0.0, 1.0, 0.0), 14: (1.0, 0.0, 0.0)}  # NED m/s: 11 flies east, 14 north
+    flyers = list(velocities)
     async with FleetLink(specs_of(swarm)) as fleet:
         await fleet.connect(timeout_s=10, require_healthy=True)
         with pytest.raises(CommandRefused, match="no velocity setpoint sent yet"):
             await fleet.start_offboard(14)
-        await take_off(fleet, swarm, 14, 3.0)
+        assert await fleet.for_all(lambda sid: take_off(fleet, swarm, sid, 3.0), flyers) == {11: None, 14: None}
         swarm.inject(13, "link_down")
         try:
-            fleet.send_velocity_ned_nowait(14, (1.0, 0.0, 0.0), 0.0)
-            await fleet.start_offboard(14)
-            assert swarm.vehicle(14).mode == "OFFBOARD"
-            start = swarm.vehicle(14).pos_ned_m
-            for _ in range(60):  # 3 s at 20 Hz, to both vehicles: the dead link must not matter
-                fleet.send_velocity_ned_nowait(14, (1.0, 0.0, 0.0), 0.0)
+            for sid, velocity in velocities.items():
+                fleet.send_velocity_ned_nowait(sid, velocity, 0.0)
+            assert await fleet.for_all(fleet.start_offboard, flyers) == {11: None, 14: None}
+            start = {sid: np.array(swarm.vehicle(sid).pos_ned_m) for sid in flyers}
+            for _ in range(60):  # 3 s at 20 Hz, also to the vehicle whose link is down: it must not matter
+                for sid, velocity in velocities.items():
+                    fleet.send_velocity_ned_nowait(sid, velocity, 0.0)
                 fleet.send_velocity_ned_nowait(13, (0.0, 0.0, 0.0), 0.0)
                 await asyncio.sleep(0.05)
-            moved = swarm.vehicle(14)
-            assert moved.mode == "OFFBOARD"
-            assert moved.pos_ned_m[0] - start[0] > 2.0, f"moved from {start} to {moved.pos_ned_m}"
-            assert abs(moved.pos_ned_m[1] - start[1]) < 0.3
-            assert math.isclose(moved.vel_ned_mps[0], 1.0, abs_tol=0.2)
-            assert fleet.setpoint_age_s(14) < 0.5
+            for sid, velocity in velocities.items():
+                truth = swarm.vehicle(sid)
+                moved_m = np.array(truth.pos_ned_m) - start[sid]
+                assert truth.mode == "OFFBOARD"
+                assert np.dot(moved_m, velocity) > 2.0, f"vehicle {sid} moved {moved_m}"
+                assert np.linalg.norm(moved_m - np.dot(moved_m, velocity) * np.array(velocity)) < 0.3
+                assert np.linalg.norm(np.array(truth.vel_ned_mps) - velocity) < 0.2
+                assert fleet.setpoint_age_s(sid) < 0.5
             await fleet.wait_until(lambda t: not t.connected, 13, 5, "vehicle 13 shown lost")
+
             await fleet.stop_offboard(14)
             assert swarm.vehicle(14).mode == "AUTO.LOITER"
-            await fleet.land(14)
-            await truth_until(swarm, 14, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
+            await asyncio.to_thread(fleet.halt_from_thread, [11])  # the station's watchdog path
+            await truth_until(swarm, 11, lambda t: t.mode == "AUTO.LOITER" and np.linalg.norm(t.vel_ned_mps) < 0.2,
+                              5, "halted")
+            assert await fleet.for_all(fleet.land, flyers) == {11: None, 14: None}
+            for sid in flyers:
+                await truth_until(swarm, sid, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
         finally:
             swarm.inject(13, "link_up")
