@@ -1,0 +1,111 @@
+"""Loop-side cost of FleetLink.send_velocity_ned_nowait, with all links up and with one link down.
+
+Usage: python bench/link_setpoints.py [--json] [--seconds S] [--rate-hz R] [--vehicles N]
+An emulated swarm runs in a child process (`python -m sim_stub`); a 50 Hz loop sends velocity setpoints to every
+vehicle. Phase "down" takes vehicle 2's link down and keeps 8 commands to it in flight (each waits for MAVSDK's
+2 s timeout on an executor thread: pitfall 7). Printed per phase: call time of send_velocity_ned_nowait (us),
+setpoint age just before the next send (ms: how long MAVSDK took to accept the previous one), and setpoints the
+healthy vehicles received per second (MAVSDK also resends the last one at 20 Hz on its own).
+Target in both phases: call p99 < 100 us; healthy setpoint age p99 < 2 periods (40 ms at 50 Hz), i.e. no
+setpoint of a healthy vehicle waits behind the dead one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import time
+
+import numpy as np
+
+from groundstation.errors import GroundStationError
+from groundstation.link import FleetLink, VehicleLinkSpec
+from sim_stub import SwarmProcess, free_port_blocks
+
+SLOW_COMMANDS = 8
+DOWN_ID = 2
+
+
+async def _keep_refused(fleet: FleetLink, system_id: int, stop: asyncio.Event) -> None:
+    """Re-send a command the dead vehicle never answers, until ``stop``."""
+    while not stop.is_set():
+        with contextlib.suppress(GroundStationError):
+            await fleet.hold(system_id)
+
+
+async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz: float, down: bool) -> dict:
+    ids = fleet.system_ids
+    healthy = [sid for sid in ids if not (down and sid == DOWN_ID)]
+    stop = asyncio.Event()
+    slow = [asyncio.create_task(_keep_refused(fleet, DOWN_ID, stop)) for _ in range(SLOW_COMMANDS if down else 0)]
+    received_before = {t.system_id: t.setpoints_received for t in swarm.truth()}
+    calls_s: list[float] = []
+    ages_s: list[float] = []
+    loop = asyncio.get_running_loop()
+    period = 1.0 / rate_hz
+    start = next_tick = loop.time()
+    while (now := loop.time()) < start + seconds:
+        ages_s += [fleet.setpoint_age_s(sid) for sid in healthy] if now > start + 0.5 else []
+        for k, sid in enumerate(ids):
+            t0 = time.perf_counter()
+            fleet.send_velocity_ned_nowait(sid, (0.0, 0.0, 0.0), 90.0 * k)
+            calls_s.append(time.perf_counter() - t0)
+        next_tick += period
+        await asyncio.sleep(max(0.0, next_tick - loop.time()))
+    elapsed = loop.time() - start
+    received_after = {t.system_id: t.setpoints_received for t in swarm.truth()}
+    stop.set()
+    for task in slow:
+        task.cancel()
+    await asyncio.gather(*slow, return_exceptions=True)
+    calls_us = np.array(calls_s) * 1e6
+    ages_ms = np.array(ages_s) * 1e3
+    rates = [(received_after[sid] - received_before[sid]) / elapsed for sid in healthy]
+    return {
+        "phase": "one link down, 8 slow commands" if down else "all links up",
+        "calls": len(calls_s),
+        "call_p50_us": float(np.percentile(calls_us, 50)),
+        "call_p99_us": float(np.percentile(calls_us, 99)),
+        "call_max_us": float(calls_us.max()),
+        "healthy_age_p50_ms": float(np.percentile(ages_ms, 50)),
+        "healthy_age_p99_ms": float(np.percentile(ages_ms, 99)),
+        "healthy_age_max_ms": float(ages_ms.max()),
+        "healthy_received_hz_min": float(min(rates)),
+    }
+
+
+async def run(vehicles: int, seconds: float, rate_hz: float) -> list[dict]:
+    gcs, veh = free_port_blocks(vehicles)
+    with SwarmProcess(count=vehicles, gcs_base_port=gcs, vehicle_base_port=veh) as swarm:
+        specs = [VehicleLinkSpec(sid, f"udpin://127.0.0.1:{p}") for sid, p in zip(swarm.system_ids, swarm.gcs_ports)]
+        async with FleetLink(specs) as fleet:
+            await fleet.connect(timeout_s=15)
+            results = [await _phase(fleet, swarm, seconds, rate_hz, down=False)]
+            swarm.inject(DOWN_ID, "link_down")
+            results.append(await _phase(fleet, swarm, seconds, rate_hz, down=True))
+            swarm.inject(DOWN_ID, "link_up")
+    return results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.add_argument("--seconds", type=float, default=8.0, help="length of each phase")
+    parser.add_argument("--rate-hz", type=float, default=50.0, help="setpoint rate per vehicle")
+    parser.add_argument("--vehicles", type=int, default=4)
+    args = parser.parse_args()
+    results = asyncio.run(run(args.vehicles, args.seconds, args.rate_hz))
+    if args.json:
+        print(json.dumps(results, indent=2))
+        return
+    for r in results:
+        print(f"{r['phase']}: {r['calls']} calls, send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
+              f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy setpoint age p50 "
+              f"{r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, max "
+              f"{r['healthy_age_max_ms']:.1f} ms; healthy vehicles received >= {r['healthy_received_hz_min']:.1f}/s")
+
+
+if __name__ == "__main__":
+    main()
