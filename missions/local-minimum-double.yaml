@@ -16,7 +16,9 @@ fleet:
   - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
   - {system_id: 4, connection: "udpin://127.0.0.1:14543", role: follower}
 gains: {kp: 0.5, kv: 2.0, beta1: 30, zeta1: 0.05, rotation_rule: clockwise}
-limits: {max_speed_mps: 5, max_accel_mps2: 3, min_separation_m: 2}
+# max_accel_mps2 10: the follower's pull toward its slot (kp x stress 0.41 x ~40 m = ~8 m/s^2) is not clipped, so
+# it keeps its damping; clipped at 3 m/s^2 the follower bounces back and forth in front of the trap instead.
+limits: {max_speed_mps: 5, max_accel_mps2: 10, min_separation_m: 2}
 obstacles:
   - {north_m: -40, east_m: 7, collision_radius_m: 5, influence_radius_m: 15}
   - {north_m: -40, east_m: 13, collision_radius_m: 5, influence_radius_m: 15}

@@ -1,0 +1,16 @@
+# Broken on purpose (corner radius too big). expect-field: steps[2].goto.corner_radius_m
+# expect-says: arcs fit the legs
+name: bad-example
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543"}
+steps:
+  - takeoff
+  - formation: square
+  - goto:
+      waypoints_ne_m: [[20, 0], [20, 20]]
+      speed_mps: 3
+      corner_radius_m: 50  # <-- here
+  - land

@@ -1,0 +1,13 @@
+# Broken on purpose (duplicate system id). expect-field: fleet[3].system_id
+# expect-says: a different system id
+name: bad-example
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14543"}  # <-- here
+steps:
+  - takeoff
+  - formation: square
+  - goto: {waypoints_ne_m: [[20, 0]], speed_mps: 3}
+  - land

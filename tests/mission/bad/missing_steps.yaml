@@ -1,0 +1,8 @@
+# Broken on purpose (missing steps). expect-field: steps
+# expect-says: required key is missing
+name: bad-example  # <-- here
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543"}

@@ -1,0 +1,13 @@
+# Broken on purpose (step with two keys). expect-field: steps[1]
+# expect-says: one of: takeoff
+name: bad-example
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543"}
+steps:
+  - takeoff
+  - {formation: square, hold: 5}  # <-- here
+  - goto: {waypoints_ne_m: [[20, 0]], speed_mps: 3}
+  - land

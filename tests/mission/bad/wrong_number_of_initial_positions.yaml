@@ -1,0 +1,15 @@
+# Broken on purpose (wrong number of initial positions). expect-field: simulation.initial_positions_ne_m
+# expect-says: one (north_m, east_m) per fleet entry
+name: bad-example
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543"}
+simulation:
+  initial_positions_ne_m: [[0, 0], [5, 0]]  # <-- here
+steps:
+  - takeoff
+  - formation: square
+  - goto: {waypoints_ne_m: [[20, 0]], speed_mps: 3}
+  - land

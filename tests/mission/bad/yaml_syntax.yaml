@@ -1,0 +1,12 @@
+# Broken on purpose (yaml syntax). expect-field: -
+# expect-says: not valid YAML
+name: bad-example
+fleet:
+  - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
+  - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
+  - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
+  - {system_id: 4, connection: "udpin://127.0.0.1:14543"}
+steps:
+  - takeoff
+  - goto: waypoints_ne_m: [[20, 0]]  # <-- here
+  - land
