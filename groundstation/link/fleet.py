@@ -227,7 +227,8 @@ class FleetLink:
     ) -> VehicleTelemetry:
         """Wait until ``predicate(telemetry)`` holds; return that telemetry.
 
-        Raises LinkError if the vehicle's heartbeats stop meanwhile, CommandRefused naming ``what`` on timeout.
+        Raises LinkError if the vehicle's heartbeats stop meanwhile (or never resume, for a vehicle lost when the
+        wait began), CommandRefused naming ``what`` on timeout.
         """
         return await self._wait(predicate, system_id, timeout_s, what, command=what)
 
@@ -240,12 +241,13 @@ class FleetLink:
         command: str,
     ) -> VehicleTelemetry:
         cache = self._vehicle(system_id).cache
-        await cache.wait_for(lambda: not cache.connected or predicate(cache.snapshot()), timeout_s)
+        was_connected = cache.connected  # a drop ends the wait at once; a vehicle already lost may come back
+        await cache.wait_for(lambda: (was_connected and not cache.connected) or predicate(cache.snapshot()), timeout_s)
         snapshot = cache.snapshot()
         if predicate(snapshot):
             return snapshot
         if not snapshot.connected:
-            raise LinkError(f"vehicle {system_id} is not connected (waiting for {what})")
+            raise LinkError(f"vehicle {system_id} lost: no heartbeat (waiting for {what})")
         raise CommandRefused(
             f"{what} not reached within {timeout_s:g} s (mode {snapshot.flight_mode}, "
             f"{'armed' if snapshot.armed else 'disarmed'}, {snapshot.landed_state.lower()})",

@@ -17,6 +17,7 @@ import pytest
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
 from groundstation.link import FleetLink, VehicleLinkSpec
+from groundstation.state import Event
 from sim_stub import Swarm, VehicleTruth, free_port_blocks, free_udp_ports
 
 LAYOUT_NE_M = [(0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (-5.0, 3.0)]  # distinct, so a mix-up shows
@@ -58,7 +59,9 @@ async def take_off(fleet: FleetLink, swarm: Swarm, system_id: int, altitude_m: f
     await truth_until(swarm, system_id, lambda t: t.altitude_m > altitude_m - 0.3, 20, "takeoff altitude")
 
 
-async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(swarm: Swarm) -> None:
+async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
+    swarm: Swarm, capfd: pytest.CaptureFixture[str]
+) -> None:
     # a stranger (system id 21) far away sends to vehicle 11's port, as PX4 instances >= 10 share 14549
     stranger_port = free_udp_ports(1)
     with Swarm(count=1, gcs_base_port=swarm.gcs_ports[0], vehicle_base_port=stranger_port, system_id_offset=20,
@@ -77,6 +80,7 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(swarm: Sw
                 await asyncio.sleep(0.1)
             with pytest.raises(LinkError, match="vehicle 21 is not in this fleet"):
                 fleet.telemetry(21)
+    assert capfd.readouterr().out == ""  # MAVSDK's own logging would clutter the operator's terminal
 
 
 async def test_default_origin_is_the_first_vehicles_home(swarm: Swarm) -> None:
@@ -131,13 +135,16 @@ async def test_arm_takeoff_hold_land_confirmed_by_truth(swarm: Swarm) -> None:
 
 async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
     swarm.inject(13, "refuse_arming", reason="Preflight Fail: baro missing")
+    events: list[Event] = []
     try:
-        async with FleetLink(specs_of(swarm)) as fleet:
+        async with FleetLink(specs_of(swarm), on_event=events.append) as fleet:
             await fleet.connect(timeout_s=10)
             with pytest.raises(CommandRefused) as refused:
                 await fleet.arm(13)
         assert refused.value.system_id == 13 and refused.value.command == "arm"
         assert "Preflight Fail: baro missing" in refused.value.reason
+        shown = [e for e in events if e.kind == "statustext" and e.system_id == 13]
+        assert shown and "Preflight Fail: baro missing" in shown[-1].text and shown[-1].level == "error"
         assert not swarm.vehicle(13).armed
     finally:
         swarm.inject(13, "allow_arming")
@@ -180,5 +187,7 @@ async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm
             assert await fleet.for_all(fleet.land, flyers) == {11: None, 14: None}
             for sid in flyers:
                 await truth_until(swarm, sid, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
+            swarm.inject(13, "link_up")
+            await fleet.wait_until(lambda t: t.connected, 13, 5, "vehicle 13 back")
         finally:
             swarm.inject(13, "link_up")
