@@ -254,8 +254,7 @@ class Reference:
 
     def __init__(self, builder: _Builder) -> None:
         mission = builder.mission
-        seg = builder.segments or [(0.0, False, builder.pos, np.zeros(2), np.zeros(2), 0.0, 0.0, 0.0)]
-        cols = list(zip(*seg, strict=True))
+        cols = list(zip(*builder.segments, strict=True))
         self._path = _Path(*(np.array(c, dtype=float) for c in cols))
         self._path = _Path(**{**self._path.__dict__, "is_arc": self._path.is_arc.astype(bool)})
         self._blends = _Blends(*(np.array(column) for column in zip(*builder.blends, strict=True)))
@@ -294,6 +293,7 @@ class Reference:
             elif isinstance(step, HoldStep):
                 builder.line(step.duration_s, np.zeros(2))
             builder.step_end_s.append(float(builder.t))
+        builder.line(0.0, np.zeros(2))  # the centre stays at the end of the last leg
         return cls(builder)
 
     @property
