@@ -39,7 +39,9 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
     ids = fleet.system_ids
     healthy = [sid for sid in ids if not (down and sid == DOWN_ID)]
     stop = asyncio.Event()
-    slow = [asyncio.create_task(_keep_refused(fleet, DOWN_ID, stop)) for _ in range(SLOW_COMMANDS if down else 0)]
+    slow = [
+        asyncio.create_task(_keep_refused(fleet, DOWN_ID, stop)) for _ in range(SLOW_COMMANDS if down else 0)
+    ]
     received_before = {t.system_id: t.setpoints_received for t in swarm.truth()}
     calls_s: list[float] = []
     ages_s: list[float] = []
@@ -79,7 +81,10 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
 async def run(vehicles: int, seconds: float, rate_hz: float) -> list[dict]:
     gcs, veh = free_port_blocks(vehicles)
     with SwarmProcess(count=vehicles, gcs_base_port=gcs, vehicle_base_port=veh) as swarm:
-        specs = [VehicleLinkSpec(sid, f"udpin://127.0.0.1:{p}") for sid, p in zip(swarm.system_ids, swarm.gcs_ports)]
+        specs = [
+            VehicleLinkSpec(sid, f"udpin://127.0.0.1:{p}")
+            for sid, p in zip(swarm.system_ids, swarm.gcs_ports)
+        ]
         async with FleetLink(specs) as fleet:
             await fleet.connect(timeout_s=15)
             results = [await _phase(fleet, swarm, seconds, rate_hz, down=False)]
@@ -101,10 +106,12 @@ def main() -> None:
         print(json.dumps(results, indent=2))
         return
     for r in results:
-        print(f"{r['phase']}: {r['calls']} calls, send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
-              f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy setpoint age p50 "
-              f"{r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, max "
-              f"{r['healthy_age_max_ms']:.1f} ms; healthy vehicles received >= {r['healthy_received_hz_min']:.1f}/s")
+        print(
+            f"{r['phase']}: {r['calls']} calls, send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
+            f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy setpoint age p50 "
+            f"{r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, max "
+            f"{r['healthy_age_max_ms']:.1f} ms; healthy vehicles received >= {r['healthy_received_hz_min']:.1f}/s"
+        )
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
 """The fleet link: one MAVSDK 4 instance talking to every vehicle of the swarm.
 
-One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle (PX4 SITL convention: vehicle i
-has system id i+1 and sends from UDP 14580+i to the station's 14540+i). Vehicles are matched by system id, never
-by discovery order; other systems are ignored. Telemetry is cached (latest value only, see ``telemetry.py``),
-actions are confirmed from telemetry where an ACK proves nothing (mode changes), and every MAVSDK error is
-translated here into :mod:`groundstation.errors` types.
+One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle (PX4 SITL convention:
+vehicle i has system id i+1 and sends from UDP 14580+i to the station's 14540+i). Vehicles are matched by
+system id, never by discovery order; other systems are ignored. Telemetry is cached (latest value only, see
+``telemetry.py``), actions are confirmed from telemetry where an ACK proves nothing (mode changes), and every
+MAVSDK error is translated here into :mod:`groundstation.errors` types.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import weakref
 from collections.abc import Awaitable, Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Self
 
 from mavsdk import LogLevel, log_subscribe, log_unsubscribe
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError, MavsdkError, System
@@ -120,8 +120,8 @@ class FleetLink:
 
     # -- lifecycle -------------------------------------------------------------------------------------------
 
-    async def __aenter__(self) -> FleetLink:
-        """Create the GROUND_STATION ``Mavsdk``, silence its stdout logging, add one connection per vehicle."""
+    async def __aenter__(self) -> Self:
+        """Create the GROUND_STATION ``Mavsdk``, silence its stdout logging, add a connection per vehicle."""
         self._loop = asyncio.get_running_loop()
         _ensure_executor(self._loop, max(32, 8 + 4 * len(self._vehicles)))
         if not _log_links:
@@ -191,10 +191,14 @@ class FleetLink:
                 pass
         await asyncio.gather(*(self._set_rates(v) for v in self._vehicles.values()))
         everyone = list(self._vehicles)
-        await self._wait_all(everyone, lambda t: t.health_detail != NO_HEALTH_REPORT, deadline, "sent no state")
+        await self._wait_all(
+            everyone, lambda t: t.health_detail != NO_HEALTH_REPORT, deadline, "sent no state"
+        )
         if self._origin is None:
             first = [self._first_id]
-            await self._wait_all(first, lambda t: t.home is not None, deadline, "sent no home position (origin)")
+            await self._wait_all(
+                first, lambda t: t.home is not None, deadline, "sent no home position (origin)"
+            )
             home = self.telemetry(self._first_id).home
             assert home is not None
             self._origin = GeodeticOrigin(*home)
@@ -227,8 +231,8 @@ class FleetLink:
     ) -> VehicleTelemetry:
         """Wait until ``predicate(telemetry)`` holds; return that telemetry.
 
-        Raises LinkError if the vehicle's heartbeats stop meanwhile (or never resume, for a vehicle lost when the
-        wait began), CommandRefused naming ``what`` on timeout.
+        Raises LinkError if the vehicle's heartbeats stop meanwhile (or never resume, for a vehicle lost
+        when the wait began), CommandRefused naming ``what`` on timeout.
         """
         return await self._wait(predicate, system_id, timeout_s, what, command=what)
 
@@ -242,7 +246,9 @@ class FleetLink:
     ) -> VehicleTelemetry:
         cache = self._vehicle(system_id).cache
         was_connected = cache.connected  # a drop ends the wait at once; a vehicle already lost may come back
-        await cache.wait_for(lambda: (was_connected and not cache.connected) or predicate(cache.snapshot()), timeout_s)
+        await cache.wait_for(
+            lambda: (was_connected and not cache.connected) or predicate(cache.snapshot()), timeout_s
+        )
         snapshot = cache.snapshot()
         if predicate(snapshot):
             return snapshot
@@ -258,7 +264,7 @@ class FleetLink:
     # -- actions ---------------------------------------------------------------------------------------------
 
     async def arm(self, system_id: int) -> None:
-        """Arm (never the forced variant: MAVSDK's arm_force() is a forced disarm); confirmed from telemetry."""
+        """Arm (never the forced variant: MAVSDK's arm_force() is a forced disarm); confirmed by telemetry."""
         vehicle, plugins = self._bound(system_id)
         await self._command(vehicle, "arm", plugins.action.arm)
         await self._wait(lambda t: t.armed, system_id, ARM_CONFIRM_S, "armed", "arm")
@@ -279,10 +285,14 @@ class FleetLink:
         vehicle, plugins = self._bound(system_id)
         if not altitude_m > 0:
             raise CommandRefused(
-                f"takeoff altitude must be above 0 m, got {altitude_m}", system_id=system_id, command="takeoff"
+                f"takeoff altitude must be above 0 m, got {altitude_m}",
+                system_id=system_id,
+                command="takeoff",
             )
         await self._command(
-            vehicle, "takeoff (MIS_TAKEOFF_ALT)", lambda: plugins.action.set_takeoff_altitude(float(altitude_m))
+            vehicle,
+            "takeoff (MIS_TAKEOFF_ALT)",
+            lambda: plugins.action.set_takeoff_altitude(float(altitude_m)),
         )
         await self._command(vehicle, "takeoff", plugins.action.takeoff)
 
@@ -304,13 +314,15 @@ class FleetLink:
         await self._confirm_mode(vehicle, "return to launch", ("RETURN_TO_LAUNCH", "LAND"))
 
     async def start_offboard(self, system_id: int) -> None:
-        """Switch to OFFBOARD; needs a setpoint sent first (``send_velocity_ned_nowait``); confirmed from telemetry."""
+        """Switch to OFFBOARD (a ``send_velocity_ned_nowait`` setpoint must come first); confirmed."""
         vehicle, plugins = self._bound(system_id)
         await self._flush_setpoints(vehicle)
         setpoint = vehicle.last_setpoint
         if setpoint is None:
             why = f" ({vehicle.send_error})" if vehicle.send_error else ""
-            raise CommandRefused(f"no velocity setpoint sent yet{why}", system_id=system_id, command="offboard")
+            raise CommandRefused(
+                f"no velocity setpoint sent yet{why}", system_id=system_id, command="offboard"
+            )
         try:
             await self._command(vehicle, "offboard", plugins.offboard.start)
         except CommandRefused as refused:
@@ -355,13 +367,17 @@ class FleetLink:
         stuck). Errors are swallowed: this is the last resort, and each vehicle is tried regardless; the HOLD
         commands go out in parallel, so one silent vehicle (2 s timeout) does not delay the others.
         """
-        bound = [(v, v.plugins) for sid in system_ids if (v := self._vehicles.get(sid)) and v.plugins is not None]
+        bound = [
+            (v, v.plugins) for sid in system_ids if (v := self._vehicles.get(sid)) and v.plugins is not None
+        ]
         # the asyncio wrappers keep their blocking plugin in ``_plugin`` (mavsdk 4.1)
         for vehicle, plugins in bound:
             vehicle.pending_setpoint = None
             yaw = vehicle.last_setpoint.yaw_deg if vehicle.last_setpoint is not None else 0.0
             _ignore_mavsdk_error(plugins.offboard._plugin.set_velocity_ned, VelocityNedYaw(0, 0, 0, yaw))
-        holds = [threading.Thread(target=_ignore_mavsdk_error, args=(p.action._plugin.hold,)) for _, p in bound]
+        holds = [
+            threading.Thread(target=_ignore_mavsdk_error, args=(p.action._plugin.hold,)) for _, p in bound
+        ]
         for thread in holds:
             thread.start()
         for thread in holds:
@@ -408,8 +424,13 @@ class FleetLink:
             raise CommandRefused(reason, system_id=vehicle.spec.system_id, command=command) from exc
 
     async def _confirm_mode(self, vehicle: _Vehicle, command: str, modes: tuple[str, ...]) -> None:
-        await self._wait(lambda t: t.flight_mode in modes, vehicle.spec.system_id, MODE_CONFIRM_S,
-                         f"flight mode {' or '.join(modes)}", command)
+        await self._wait(
+            lambda t: t.flight_mode in modes,
+            vehicle.spec.system_id,
+            MODE_CONFIRM_S,
+            f"flight mode {' or '.join(modes)}",
+            command,
+        )
 
     async def _refusal_reason(self, vehicle: _Vehicle, started_s: float, exc: MavsdkError) -> str:
         """The vehicle's own STATUSTEXT explaining the refusal if it sent one, else MAVSDK's result."""
@@ -450,7 +471,7 @@ class FleetLink:
             self._systems_changed.set()
 
     async def _bind_discovered(self) -> None:
-        """Create plugins and telemetry tasks for each newly discovered expected vehicle (matched by system id)."""
+        """Create plugins and telemetry tasks for each newly discovered expected vehicle (by system id)."""
         assert self._mavsdk is not None
         for system in await self._mavsdk.get_systems():
             system_id = await system.get_system_id()
@@ -460,7 +481,9 @@ class FleetLink:
                     self._ignored_ids.add(system_id)
                     self._emit("link", f"ignoring system {system_id}: not in the fleet", system_id, "info")
                 continue
-            if vehicle.plugins is not None or not (await system.is_connected() and await system.has_autopilot()):
+            if vehicle.plugins is not None or not (
+                await system.is_connected() and await system.has_autopilot()
+            ):
                 continue
             plugins = _Plugins(system, TelemetryAsync(system), ActionAsync(system), OffboardAsync(system))
             vehicle.plugins = plugins
@@ -469,17 +492,25 @@ class FleetLink:
             vehicle.tasks.append(
                 asyncio.create_task(self._watch_connection(vehicle, system), name=f"connection-{system_id}")
             )
-            self._emit("link", f"vehicle {system_id} connected on {vehicle.url.mavsdk_url}", system_id, "info")
+            self._emit(
+                "link", f"vehicle {system_id} connected on {vehicle.url.mavsdk_url}", system_id, "info"
+            )
 
     async def _watch_connection(self, vehicle: _Vehicle, system: System) -> None:
         async for connected in system.is_connected_state():
             vehicle.cache.connected = connected
             vehicle.cache.changed.set()
             if connected:
-                self._emit("link", f"vehicle {vehicle.spec.system_id} reconnected", vehicle.spec.system_id, "info")
+                self._emit(
+                    "link", f"vehicle {vehicle.spec.system_id} reconnected", vehicle.spec.system_id, "info"
+                )
             else:
-                self._emit("link", f"vehicle {vehicle.spec.system_id}: heartbeats lost", vehicle.spec.system_id,
-                           "warning")
+                self._emit(
+                    "link",
+                    f"vehicle {vehicle.spec.system_id}: heartbeats lost",
+                    vehicle.spec.system_id,
+                    "warning",
+                )
 
     async def _set_rates(self, vehicle: _Vehicle) -> None:
         """Ask for position/velocity at the telemetry rate (both: MAVSDK uses their max) and slower state."""
@@ -499,11 +530,17 @@ class FleetLink:
                 raise result
 
     async def _wait_all(
-        self, system_ids: list[int], predicate: Callable[[VehicleTelemetry], bool], deadline: float, failure: str
+        self,
+        system_ids: list[int],
+        predicate: Callable[[VehicleTelemetry], bool],
+        deadline: float,
+        failure: str,
     ) -> None:
-        """Wait for ``predicate`` on all ``system_ids`` until ``deadline`` (loop time); LinkError naming laggards."""
+        """Wait for ``predicate`` on each of ``system_ids`` until ``deadline`` (loop time), else LinkError."""
         remaining = max(0.0, deadline - asyncio.get_running_loop().time())
-        failures = await self.for_all(lambda sid: self._wait(predicate, sid, remaining, failure, "connect"), system_ids)
+        failures = await self.for_all(
+            lambda sid: self._wait(predicate, sid, remaining, failure, "connect"), system_ids
+        )
         failed = [sid for sid, error in failures.items() if error is not None]
         if failed:
             details = "; ".join(f"{sid}: {self.telemetry(sid).health_detail or 'healthy'}" for sid in failed)
@@ -511,25 +548,35 @@ class FleetLink:
 
     def _on_status_text(self, cache: VehicleCache, item: StatusText) -> None:
         severity = int(item.type)
-        level = "error" if severity >= StatusTextType.ERROR else "warning" if severity >= StatusTextType.WARNING else "info"
+        level = (
+            "error"
+            if severity >= StatusTextType.ERROR
+            else "warning"
+            if severity >= StatusTextType.WARNING
+            else "info"
+        )
         self._emit("statustext", item.text, cache.system_id, level)
 
     def _log_to_events(self, level: LogLevel, message: str) -> None:
         """A MAVSDK WARN/ERROR line becomes an event; called on MAVSDK's threads."""
         if level in _LOG_LEVEL and self._loop is not None:
             try:
-                self._loop.call_soon_threadsafe(self._emit, "link", f"MAVSDK: {message}", None, _LOG_LEVEL[level])
+                self._loop.call_soon_threadsafe(
+                    self._emit, "link", f"MAVSDK: {message}", None, _LOG_LEVEL[level]
+                )
             except RuntimeError:  # the loop is already closed
                 pass
 
     def _emit(self, kind: str, text: str, system_id: int | None, level: str) -> None:
         if self._on_event is not None:
-            self._on_event(Event(time_s=self._clock(), kind=kind, text=text, system_id=system_id, level=level))
+            self._on_event(
+                Event(time_s=self._clock(), kind=kind, text=text, system_id=system_id, level=level)
+            )
 
 
 def _route_mavsdk_log(level: LogLevel, message: str, _file: str | None, _line: int) -> bool:
     """Swallow MAVSDK's stdout logging (pitfall 18); hand each line to the open links."""
-    for link in list(_log_links):
+    for link in _log_links.copy():  # a copy: links open and close on the loop thread meanwhile
         link._log_to_events(level, message)
     return True
 

@@ -49,7 +49,7 @@ class VehicleTelemetry:
 
 
 class VehicleCache:
-    """Mutable latest values of one vehicle; written only by its stream tasks, read through :meth:`snapshot`."""
+    """Mutable latest values of one vehicle; written only by its stream tasks, read via :meth:`snapshot`."""
 
     RECENT_STATUS_TEXTS = 8
 
@@ -210,7 +210,9 @@ def start_streams(
         (telemetry.subscribe_status_text(), status_text),
     ]
     return [
-        asyncio.create_task(_store_each(stream, store, cache), name=f"telemetry-{cache.system_id}-{store.__name__}")
+        asyncio.create_task(
+            _store_each(stream, store, cache), name=f"telemetry-{cache.system_id}-{store.__name__}"
+        )
         for stream, store in streams
     ]
 

@@ -60,9 +60,13 @@ def parse_connection(text: str) -> ConnectionUrl:
         return ConnectionUrl(f"udpin://{host}:{port}", host, port)
     if scheme in _SEND_SCHEMES:
         if not host or host == "0.0.0.0":
-            raise LinkError(f"invalid connection {text!r}: udpout needs the vehicle's address, e.g. 127.0.0.1")
+            raise LinkError(
+                f"invalid connection {text!r}: udpout needs the vehicle's address, e.g. 127.0.0.1"
+            )
         return ConnectionUrl(f"udpout://{host}:{port}")
-    raise LinkError(f"invalid connection {text!r}: unknown scheme {scheme!r} (use udpin, udpout, udp or tcpout)")
+    raise LinkError(
+        f"invalid connection {text!r}: unknown scheme {scheme!r} (use udpin, udpout, udp or tcpout)"
+    )
 
 
 def check_port_free(url: ConnectionUrl) -> None:

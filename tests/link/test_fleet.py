@@ -7,7 +7,6 @@ FleetLink and flies a vehicle no other test flies, so the tests stay independent
 from __future__ import annotations
 
 import asyncio
-import math
 import socket
 from collections.abc import Callable, Iterator
 
@@ -26,13 +25,17 @@ LAYOUT_NE_M = [(0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (-5.0, 3.0)]  # distinct, so 
 @pytest.fixture(scope="module")
 def swarm() -> Iterator[Swarm]:
     gcs, vehicles = free_port_blocks(4)
-    with Swarm(count=4, gcs_base_port=gcs, vehicle_base_port=vehicles, system_id_offset=10,
-               layout_ne_m=LAYOUT_NE_M) as swarm:
+    with Swarm(
+        count=4, gcs_base_port=gcs, vehicle_base_port=vehicles, system_id_offset=10, layout_ne_m=LAYOUT_NE_M
+    ) as swarm:
         yield swarm
 
 
 def specs_of(swarm: Swarm) -> list[VehicleLinkSpec]:
-    return [VehicleLinkSpec(sid, f"udpin://127.0.0.1:{port}") for sid, port in zip(swarm.system_ids, swarm.gcs_ports)]
+    return [
+        VehicleLinkSpec(sid, f"udpin://127.0.0.1:{port}")
+        for sid, port in zip(swarm.system_ids, swarm.gcs_ports)
+    ]
 
 
 def origin_of(swarm: Swarm) -> GeodeticOrigin:
@@ -41,8 +44,9 @@ def origin_of(swarm: Swarm) -> GeodeticOrigin:
     return GeodeticOrigin(home.lat_deg, home.lon_deg, home.alt_m)
 
 
-async def truth_until(swarm: Swarm, system_id: int, test: Callable[[VehicleTruth], bool], timeout_s: float,
-                      what: str) -> VehicleTruth:
+async def truth_until(
+    swarm: Swarm, system_id: int, test: Callable[[VehicleTruth], bool], timeout_s: float, what: str
+) -> VehicleTruth:
     """Poll the emulator's truth of one vehicle without blocking the event loop."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
@@ -64,8 +68,13 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
 ) -> None:
     # a stranger (system id 21) far away sends to vehicle 11's port, as PX4 instances >= 10 share 14549
     stranger_port = free_udp_ports(1)
-    with Swarm(count=1, gcs_base_port=swarm.gcs_ports[0], vehicle_base_port=stranger_port, system_id_offset=20,
-               layout_ne_m=[(60.0, 60.0)]):
+    with Swarm(
+        count=1,
+        gcs_base_port=swarm.gcs_ports[0],
+        vehicle_base_port=stranger_port,
+        system_id_offset=20,
+        layout_ne_m=[(60.0, 60.0)],
+    ):
         shuffled = [specs_of(swarm)[i] for i in (2, 0, 3, 1)]
         async with FleetLink(shuffled, origin=origin_of(swarm)) as fleet:
             await fleet.connect(timeout_s=10, require_healthy=True)
@@ -75,7 +84,9 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
                     telemetry = fleet.telemetry(truth.system_id)
                     assert telemetry.pos_ned_m is not None
                     error_m = np.linalg.norm(telemetry.pos_ned_m - np.array(truth.pos_ned_m))
-                    assert error_m < 0.5, f"vehicle {truth.system_id} at {telemetry.pos_ned_m}, truly {truth.pos_ned_m}"
+                    assert error_m < 0.5, (
+                        f"vehicle {truth.system_id} at {telemetry.pos_ned_m}, truly {truth.pos_ned_m}"
+                    )
                     assert telemetry.health_ok and telemetry.flight_mode == "HOLD" and not telemetry.armed
                 await asyncio.sleep(0.1)
             with pytest.raises(LinkError, match="vehicle 21 is not in this fleet"):
@@ -108,7 +119,9 @@ async def test_a_second_station_on_the_same_ports_is_refused(swarm: Swarm) -> No
             async with FleetLink(specs_of(swarm)):
                 pass
         before_s = first.telemetry(11).position_time_s
-        await first.wait_until(lambda t: t.position_time_s > before_s, 11, 2, "fresh position")  # traffic kept
+        await first.wait_until(
+            lambda t: t.position_time_s > before_s, 11, 2, "fresh position"
+        )  # traffic kept
 
 
 async def test_a_taken_port_is_refused_before_connecting() -> None:
@@ -130,7 +143,9 @@ async def test_arm_takeoff_hold_land_confirmed_by_truth(swarm: Swarm) -> None:
         assert fleet.telemetry(12).in_air
         await fleet.land(12)
         await truth_until(swarm, 12, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
-        await fleet.wait_until(lambda t: not t.armed and t.landed_state == "ON_GROUND", 12, 5, "disarmed on ground")
+        await fleet.wait_until(
+            lambda t: not t.armed and t.landed_state == "ON_GROUND", 12, 5, "disarmed on ground"
+        )
 
 
 async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
@@ -157,7 +172,10 @@ async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm
         await fleet.connect(timeout_s=10, require_healthy=True)
         with pytest.raises(CommandRefused, match="no velocity setpoint sent yet"):
             await fleet.start_offboard(14)
-        assert await fleet.for_all(lambda sid: take_off(fleet, swarm, sid, 3.0), flyers) == {11: None, 14: None}
+        assert await fleet.for_all(lambda sid: take_off(fleet, swarm, sid, 3.0), flyers) == {
+            11: None,
+            14: None,
+        }
         swarm.inject(13, "link_down")
         try:
             for sid, velocity in velocities.items():
@@ -182,8 +200,13 @@ async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm
             await fleet.stop_offboard(14)
             assert swarm.vehicle(14).mode == "AUTO.LOITER"
             await asyncio.to_thread(fleet.halt_from_thread, [11])  # the station's watchdog path
-            await truth_until(swarm, 11, lambda t: t.mode == "AUTO.LOITER" and np.linalg.norm(t.vel_ned_mps) < 0.2,
-                              5, "halted")
+            await truth_until(
+                swarm,
+                11,
+                lambda t: t.mode == "AUTO.LOITER" and np.linalg.norm(t.vel_ned_mps) < 0.2,
+                5,
+                "halted",
+            )
             assert await fleet.for_all(fleet.land, flyers) == {11: None, 14: None}
             for sid in flyers:
                 await truth_until(swarm, sid, lambda t: t.landed and not t.armed, 30, "landed and disarmed")
