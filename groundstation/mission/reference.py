@@ -76,7 +76,7 @@ class _Blends:
         """Ramp values and their time derivatives, each (T, K)."""
         span = np.maximum(self.duration_s, 1e-12)
         elapsed = t_s[:, None] - self.start_s
-        x = np.where(self.duration_s > 0, np.clip(elapsed / span, 0.0, 1.0), elapsed >= 0)
+        x = np.where(self.duration_s > 0, np.minimum(np.maximum(elapsed / span, 0.0), 1.0), elapsed >= 0)
         value = np.where(self.linear, x, x * x * (3.0 - 2.0 * x))
         inside = (self.duration_s > 0) & (elapsed >= 0) & (elapsed <= self.duration_s)
         rate = np.where(inside, np.where(self.linear, 1.0, 6.0 * x * (1.0 - x)) / span, 0.0)
@@ -105,8 +105,9 @@ class _Path:
         dt = np.maximum(t_s - self.start_s[k], 0.0)[:, None]
         line_p = self.p0_m[k] + self.vel_mps[k] * dt
         angle = self.arc_angle0_rad[k] + self.arc_rate_radps[k] * dt[:, 0]
-        radial = np.column_stack([np.cos(angle), np.sin(angle)])
-        tangent = np.column_stack([-np.sin(angle), np.cos(angle)])
+        cos, sin = np.cos(angle), np.sin(angle)
+        radial = np.stack([cos, sin], axis=-1)
+        tangent = np.stack([-sin, cos], axis=-1)
         arc = self.is_arc[k][:, None]
         radius = self.arc_radius_m[k][:, None]
         pos = np.where(arc, self.arc_center_m[k] + radius * radial, line_p)
@@ -258,6 +259,8 @@ class Reference:
         self._path = _Path(*(np.array(c, dtype=float) for c in cols))
         self._path = _Path(**{**self._path.__dict__, "is_arc": self._path.is_arc.astype(bool)})
         self._blends = _Blends(*(np.array(column) for column in zip(*builder.blends, strict=True)))
+        k = len(builder.blends)
+        self._body_and_bulge = np.concatenate([self._blends.body_m, self._blends.bulge_m]).reshape(2 * k, -1)
         self.formations: tuple[Formation, ...] = tuple(builder.formations)
         """Formations in force, in order; ``ReferenceSamples.formation_index`` points here."""
         self._formation_start_s = np.array(builder.formation_start_s)
@@ -308,10 +311,9 @@ class Reference:
         value, rate = self._blends.weights(t)
         heading = value @ self._blends.heading_rad
         heading_rate = rate @ self._blends.heading_rad
-        body = np.tensordot(value, self._blends.body_m, axes=1) + np.tensordot(  # (T, n, 2)
-            np.sin(np.pi * value), self._blends.bulge_m, axes=1)
-        body_rate = np.tensordot(rate, self._blends.body_m, axes=1) + np.tensordot(
-            np.pi * np.cos(np.pi * value) * rate, self._blends.bulge_m, axes=1)
+        shape = (len(t), self.n, 2)
+        body = (np.hstack([value, np.sin(np.pi * value)]) @ self._body_and_bulge).reshape(shape)
+        body_rate = (np.hstack([rate, np.pi * np.cos(np.pi * value) * rate]) @ self._body_and_bulge).reshape(shape)
         rot = np.moveaxis(rotation_ne(heading), -1, 0)  # (T, 2, 2)
         d_rot = rot @ np.array([[0.0, -1.0], [1.0, 0.0]])
         slots = np.einsum("tij,tnj->tni", rot, body) + center[:, None, :]
