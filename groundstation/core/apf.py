@@ -31,8 +31,11 @@ escapes overlapping collision discs).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+import scipy.spatial
+import scipy.spatial.distance
 
 from groundstation.errors import FormationError
 
@@ -56,10 +59,12 @@ class Obstacles:
             raise FormationError("obstacle arrays must have the same length")
         if np.any(~np.isfinite(c)) or np.any(rc < 0) or np.any(ri <= rc):
             raise FormationError("every obstacle needs finite centre, collision radius >= 0 and influence > collision")
-        object.__setattr__(self, "centers_ne_m", c)
-        object.__setattr__(self, "collision_radius_m", rc)
-        object.__setattr__(self, "influence_radius_m", ri)
-        object.__setattr__(self, "band_m", ri - rc)  # (m,) influence - collision radius
+        for name, value in (("centers_ne_m", c), ("collision_radius_m", rc), ("influence_radius_m", ri),
+                            ("band_m", ri - rc),  # (m,) influence - collision radius
+                            ("centers_c", as_complex(c)),  # (m,) centres as north + 1j * east
+                            ("min_gap_m", S_MIN * (ri - rc)),  # (m,) smallest distance beyond the collision radius
+                            ("ones", np.ones(rc.size))):  # (m,) for row sums by matrix product
+            object.__setattr__(self, name, value)
 
     @classmethod
     def empty(cls) -> Obstacles:
@@ -81,31 +86,73 @@ class Obstacles:
         return int(self.centers_ne_m.shape[0])
 
 
-def _band(pos_ne_m: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unit vectors away from the axes (n, m, 2), normalised band distance s (n, m), distance d (n, m))."""
-    diff = pos_ne_m[:, None, :] - obstacles.centers_ne_m[None, :, :]
-    dist = np.sqrt(np.einsum("nmk,nmk->nm", diff, diff))
-    unit = diff / np.maximum(dist, 1e-12)[..., None]
-    s = np.clip((dist - obstacles.collision_radius_m) / obstacles.band_m, S_MIN, None)
-    return unit, s, dist
+# Internally a horizontal vector (north, east) is the complex number north + 1j * east: one numpy call then does
+# a norm (abs), a 90-degree clockwise turn (* 1j, seen from above) or a pairwise difference, which keeps the
+# number of numpy calls per control step small (their overhead dominates for a few vehicles).
+
+
+def as_complex(vec_ne: np.ndarray) -> np.ndarray:
+    """(n,) complex north + 1j * east of ``vec_ne`` (n, 2) float; a view when it is C-contiguous float64."""
+    a = np.asarray(vec_ne, dtype=np.float64)
+    if a.flags.c_contiguous and a.ndim == 2 and a.shape[1] == 2:
+        return a.view(np.complex128)[:, 0]
+    return a[..., 0] + 1j * a[..., 1]
+
+
+def as_ne(z: np.ndarray) -> np.ndarray:
+    """(n, 2) float (north, east) of complex ``z`` (n,)."""
+    return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
+
+
+def band_weights(dist: np.ndarray, collision_m: np.ndarray | float, band_m: np.ndarray | float,
+                 min_gap_m: np.ndarray | float) -> np.ndarray:
+    """``(1/s - 1)^2 / d`` for distances ``dist`` (any shape): a force is ``gain * offset * weight``.
+
+    ``1/s = band / (d - r_c)`` with ``d - r_c`` floored at ``min_gap_m`` (= S_MIN * band); zero beyond the band.
+    """
+    q = np.fmax(band_m / np.maximum(dist - collision_m, min_gap_m) - 1.0, 0.0)  # fmax: NaN -> 0
+    return q * q / dist
+
+
+def obstacle_forces_c(z: np.ndarray, obstacles: Obstacles, beta1: float) -> tuple[np.ndarray, np.ndarray]:
+    """(per-obstacle repulsions (n, m) complex, distances to the axes (n, m)) for positions ``z`` (n,) complex."""
+    d, dist, w = obstacle_weights_c(z, obstacles)
+    return beta1 * d * w, dist
+
+
+def obstacle_weights_c(z: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(offsets from the axes (n, m) complex, distances (n, m), band weights (n, m)): repulsion = beta1 d w."""
+    d = z[:, None] - obstacles.centers_c
+    dist = np.maximum(np.abs(d), 1e-12)
+    return d, dist, band_weights(dist, obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m)
+
+
+def rotation_c(forces: np.ndarray, to_target: np.ndarray, zeta1: float, rule: str) -> np.ndarray:
+    """(n,) complex rotational force from per-obstacle repulsions ``forces`` (n, m) (already masked to the eta1
+    range) and target directions ``to_target`` (n,) complex."""
+    if rule == "clockwise":
+        return (1j * zeta1) * forces.sum(axis=1)
+    if rule == "counterclockwise":
+        return (-1j * zeta1) * forces.sum(axis=1)
+    if rule == "paper":
+        tangent = 1j * forces
+        side = np.where((tangent * np.conj(to_target)[:, None]).real >= 0, zeta1, -zeta1)
+        return (side * tangent).sum(axis=1)
+    raise FormationError(f"unknown rotation rule {rule!r} (expected one of {', '.join(ROTATION_RULES)})")
 
 
 def repulsion_potential(pos_ne_m: np.ndarray, obstacles: Obstacles, beta1: float) -> np.ndarray:
     """(n,) total repulsive potential ``sum_m U_m`` (m^2/s^2 per unit mass) at ``pos_ne_m`` (n, 2)."""
-    _, s, _ = _band(np.asarray(pos_ne_m, dtype=float), obstacles)
+    dist = np.abs(as_complex(pos_ne_m)[:, None] - obstacles.centers_c)
+    s = np.maximum((dist - obstacles.collision_radius_m) / obstacles.band_m, S_MIN)
     u = beta1 * obstacles.band_m * (1.0 / s + 2.0 * np.log(s) - s)
     return np.where(s < 1.0, u, 0.0).sum(axis=1)
 
 
-def repulsion_magnitudes(s: np.ndarray, beta1: float) -> np.ndarray:
-    """|F| = beta1 (1/s - 1)^2 for s < 1, else 0; same shape as ``s``."""
-    return beta1 * np.square(np.maximum(1.0 / s - 1.0, 0.0))
-
-
 def repulsion(pos_ne_m: np.ndarray, obstacles: Obstacles, beta1: float) -> np.ndarray:
     """(n, 2) total repulsive force per unit mass (m/s^2), the negative gradient of ``repulsion_potential``."""
-    unit, s, _ = _band(np.asarray(pos_ne_m, dtype=float), obstacles)
-    return np.einsum("nm,nmk->nk", repulsion_magnitudes(s, beta1), unit)
+    forces, _ = obstacle_forces_c(as_complex(pos_ne_m), obstacles, beta1)
+    return as_ne(forces.sum(axis=1))
 
 
 def rotational_force(
@@ -121,60 +168,54 @@ def rotational_force(
 
     ``target_ne_m`` (n, 2) decides the turning side for the ``paper`` rule.
     """
-    pos = np.asarray(pos_ne_m, dtype=float)
-    unit, s, dist = _band(pos, obstacles)
-    mag = repulsion_magnitudes(s, beta1) * (dist <= eta1 * obstacles.influence_radius_m)
-    return _rotation(unit, mag, np.asarray(target_ne_m, dtype=float) - pos, zeta1, rule)
-
-
-def _perp_cw(v: np.ndarray) -> np.ndarray:
-    """``v`` (..., 2) (north, east) turned 90 degrees clockwise seen from above: (n, e) -> (-e, n)."""
-    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
-
-
-def _rotation(unit: np.ndarray, mag: np.ndarray, to_target: np.ndarray, zeta1: float, rule: str) -> np.ndarray:
-    """Rotational force from radial units (n, m, 2), active magnitudes (n, m), target directions (n, 2)."""
-    tangent = _perp_cw(unit)  # (n, m, 2)
-    if rule == "paper":
-        side = np.sign(np.einsum("nmk,nk->nm", tangent, to_target))
-        side[side == 0] = 1.0
-    elif rule == "clockwise":
-        side = np.ones_like(mag)
-    elif rule == "counterclockwise":
-        side = -np.ones_like(mag)
-    else:
-        raise FormationError(f"unknown rotation rule {rule!r} (expected one of {', '.join(ROTATION_RULES)})")
-    return zeta1 * np.einsum("nm,nmk->nk", mag * side, tangent)
+    z = as_complex(pos_ne_m)
+    forces, dist = obstacle_forces_c(z, obstacles, beta1)
+    forces = forces * (dist <= eta1 * obstacles.influence_radius_m)
+    return as_ne(rotation_c(forces, as_complex(target_ne_m) - z, zeta1, rule))
 
 
 def separation_potential(pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float) -> float:
     """Total vehicle-vehicle potential (same band shape as the obstacles, each pair counted once)."""
-    pos = np.asarray(pos_ne_m, dtype=float)
-    diff = pos[:, None, :] - pos[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    iu = np.triu_indices(pos.shape[0], 1)
-    s = np.clip((dist[iu] - min_m) / (influence_m - min_m), S_MIN, None)
+    dist = scipy.spatial.distance.pdist(np.asarray(pos_ne_m, dtype=float))
+    s = np.maximum((dist - min_m) / (influence_m - min_m), S_MIN)
     u = gain * (influence_m - min_m) * (1.0 / s + 2.0 * np.log(s) - s)
     return float(np.where(s < 1.0, u, 0.0).sum())
+
+
+@lru_cache(maxsize=8)
+def _diagonal_inf(n: int) -> np.ndarray:
+    """(n, n) zeros with +inf on the diagonal (added to pairwise distances to ignore self-pairs)."""
+    return np.diag(np.full(n, np.inf))
+
+
+def separation_force_c(z: np.ndarray, pos_ne_m: np.ndarray, min_m: float, influence_m: float,
+                       gain: float) -> np.ndarray | None:
+    """(n,) complex vehicle-vehicle repulsion for positions ``z`` (n,) complex / ``pos_ne_m`` (n, 2), or None when
+    no pair is closer than ``influence_m`` (the common case). Dense pairs up to 64 vehicles, a k-d tree beyond."""
+    n = z.shape[0]
+    min_gap = S_MIN * (influence_m - min_m)
+    if n <= 64:
+        d = z[:, None] - z
+        dist = np.abs(d) + _diagonal_inf(n)
+        if n < 2 or dist.min() >= influence_m:
+            return None
+        return (d * band_weights(dist, min_m, influence_m - min_m, min_gap)) @ np.full(n, gain)
+    pairs = scipy.spatial.cKDTree(pos_ne_m).query_pairs(influence_m, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return None
+    ii, jj = pairs[:, 0], pairs[:, 1]
+    d = z[ii] - z[jj]
+    f = gain * d * band_weights(np.maximum(np.abs(d), 1e-12), min_m, influence_m - min_m, min_gap)
+    return np.bincount(ii, f.real, n) - np.bincount(jj, f.real, n) + 1j * (
+        np.bincount(ii, f.imag, n) - np.bincount(jj, f.imag, n))
 
 
 def separation_force(pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float) -> np.ndarray:
     """(n, 2) short-range vehicle-vehicle repulsion per unit mass (m/s^2), ``-grad separation_potential``.
 
     Zero beyond ``influence_m``, unbounded as a pair closes to ``min_m``. Only pairs inside the influence distance
-    are evaluated (squared distances by one matrix product), so the cost stays small for large swarms.
+    are evaluated, so the cost stays small for large swarms.
     """
-    pos = np.asarray(pos_ne_m, dtype=float)
-    sq = np.einsum("ik,ik->i", pos, pos)
-    d2 = sq[:, None] + sq[None, :] - 2.0 * (pos @ pos.T)
-    np.fill_diagonal(d2, np.inf)
-    ii, jj = np.nonzero(d2 < influence_m * influence_m)
-    out = np.zeros_like(pos)
-    if ii.size == 0:
-        return out
-    diff = pos[ii] - pos[jj]
-    dist = np.sqrt(np.einsum("pk,pk->p", diff, diff))
-    s = np.clip((dist - min_m) / (influence_m - min_m), S_MIN, None)
-    f = repulsion_magnitudes(s, gain) / np.maximum(dist, 1e-9)
-    np.add.at(out, ii, diff * f[:, None])
-    return out
+    pos = np.ascontiguousarray(pos_ne_m, dtype=float)
+    f = separation_force_c(as_complex(pos), pos, min_m, influence_m, gain)
+    return np.zeros_like(pos) if f is None else as_ne(f)

@@ -25,7 +25,15 @@ from functools import lru_cache
 
 import numpy as np
 
-from groundstation.core.apf import ROTATION_RULES, Obstacles, repulsion_magnitudes, separation_force, _band, _rotation
+from groundstation.core.apf import (
+    ROTATION_RULES,
+    Obstacles,
+    as_complex,
+    as_ne,
+    obstacle_weights_c,
+    rotation_c,
+    separation_force_c,
+)
 from groundstation.core.formation import Formation
 from groundstation.errors import FormationError
 
@@ -86,14 +94,30 @@ class ControlParams:
         return dataclasses.replace(base, **overrides) if overrides else base
 
 
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What one (formation, params) pair needs per step, computed once."""
+
+    gains: np.ndarray  # (n, 2n) -[Gp Gv] / mass: tracking accel = gains @ [x_hat; v_hat]
+    v_min_mps: np.ndarray  # (n,) speed limits (leaders: 0 .. leader_speed_mps)
+    v_max_mps: np.ndarray  # (n,)
+    inv_mass: float
+    # beta1 (1 + 1j zeta1) / mass for clockwise (-1j for counterclockwise) when the rotation is active wherever the
+    # repulsion is (eta1 >= 1): turns the summed offsets * weights into repulsion + rotation; None otherwise
+    obstacle_gain: complex | None
+
+
 @lru_cache(maxsize=64)
-def _gains(formation: Formation, params: ControlParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(Gp (n, n), Gv (n, n), v_min (n,), v_max (n,)): accel = -(Gp x_hat + Gv v_hat) / mass, speed limits."""
-    lead = formation.leader_mask
+def _plan(formation: Formation, params: ControlParams) -> _Plan:
+    lead = formation.leader_mask[:, None]
     eye = np.eye(formation.n)
-    g_p = np.where(lead[:, None], params.leader_kp * eye, params.kp * formation.stress) / params.mass_kg
-    g_v = np.where(lead[:, None], params.leader_kv * eye, params.kv * formation.stress) / params.mass_kg
-    return g_p, g_v, *_speed_limits(lead, params)
+    g_p = np.where(lead, params.leader_kp * eye, params.kp * formation.stress)
+    g_v = np.where(lead, params.leader_kv * eye, params.kv * formation.stress)
+    v_min, v_max = _speed_limits(formation.leader_mask, params)
+    sense = {"clockwise": 1j, "counterclockwise": -1j}.get(params.rotation_rule)
+    fixed = sense is not None and params.eta1 >= 1.0
+    gain = params.beta1 * (1.0 + sense * params.zeta1) / params.mass_kg if fixed else None
+    return _Plan(np.hstack([g_p, g_v]) / -params.mass_kg, v_min, v_max, 1.0 / params.mass_kg, gain)
 
 
 def _speed_limits(leader_mask: np.ndarray | None, params: ControlParams) -> tuple[np.ndarray, np.ndarray]:
@@ -119,19 +143,31 @@ def control_accel(
     """
     if pos_ne_m.shape[0] != formation.n:
         raise FormationError(f"formation has {formation.n} slots but {pos_ne_m.shape[0]} vehicles were given")
-    g_p, g_v, _, _ = _gains(formation, params)
-    force = clamp_norm(-(g_p @ (pos_ne_m - slot_pos_ne_m)) - g_v @ (vel_ne_mps - slot_vel_ne_mps), params.a_max_mps2)
+    plan = _plan(formation, params)
+    a_max = params.a_max_mps2
+    errors = np.concatenate((pos_ne_m, vel_ne_mps)) - np.concatenate((slot_pos_ne_m, slot_vel_ne_mps))
+    accel = as_complex(plan.gains @ errors)  # (n,) complex formation term
+    accel = accel * (a_max / np.maximum(np.abs(accel), a_max))  # limited before the safety terms are added
+    z = as_complex(pos_ne_m)
+    extra = None
     if len(obstacles):
-        unit, s, dist = _band(pos_ne_m, obstacles)
-        mag = repulsion_magnitudes(s, params.beta1)
-        force += np.einsum("nm,nmk->nk", mag, unit) / params.mass_kg
-        if params.zeta1 > 0:
-            active = mag * (dist <= params.eta1 * obstacles.influence_radius_m)
-            force += _rotation(unit, active, slot_pos_ne_m - pos_ne_m, params.zeta1, params.rotation_rule) / params.mass_kg
+        d, dist, w = obstacle_weights_c(z, obstacles)
+        if plan.obstacle_gain is not None:  # fixed-sense rotation active wherever the repulsion is: one multiply
+            extra = ((d * w) @ obstacles.ones) * plan.obstacle_gain
+        else:
+            forces = params.beta1 * d * w
+            rot_forces = forces * (dist <= params.eta1 * obstacles.influence_radius_m)
+            extra = (forces @ obstacles.ones + rotation_c(rot_forces, as_complex(slot_pos_ne_m) - z, params.zeta1,
+                                                          params.rotation_rule)) * plan.inv_mass
     if params.separation_enabled:
-        force += separation_force(pos_ne_m, params.separation_min_m, params.separation_influence_m,
-                                  params.separation_gain) / params.mass_kg
-    return clamp_norm(force, params.a_max_mps2)
+        sep = separation_force_c(z, pos_ne_m, params.separation_min_m, params.separation_influence_m,
+                                 params.separation_gain)
+        if sep is not None:
+            extra = sep * plan.inv_mass if extra is None else extra + sep * plan.inv_mass
+    if extra is not None:
+        accel = accel + extra
+        accel = accel * (a_max / np.maximum(np.abs(accel), a_max))
+    return as_ne(accel)
 
 
 def clamp_norm(vectors: np.ndarray, max_norm: float | np.ndarray) -> np.ndarray:
@@ -142,9 +178,19 @@ def clamp_norm(vectors: np.ndarray, max_norm: float | np.ndarray) -> np.ndarray:
 
 def clamp_speed(vel_ne_mps: np.ndarray, v_min_mps: float | np.ndarray, v_max_mps: float | np.ndarray) -> np.ndarray:
     """(n, 2) velocities with speeds clamped to [v_min, v_max] (scalars or (n,)); a zero velocity stays zero."""
-    speed = np.sqrt(np.einsum("nk,nk->n", vel_ne_mps, vel_ne_mps))
-    safe = np.where(speed > 0, speed, 1.0)
-    return vel_ne_mps * (np.clip(speed, v_min_mps, v_max_mps) / safe)[:, None]
+    return as_ne(_clamp_speed_c(as_complex(vel_ne_mps), v_min_mps, v_max_mps))
+
+
+def _clamp_speed_c(v: np.ndarray, v_min: float | np.ndarray, v_max: float | np.ndarray) -> np.ndarray:
+    speed = np.abs(v)
+    return v * (np.minimum(np.maximum(speed, v_min), v_max) / np.maximum(speed, 1e-300))
+
+
+def _limits_for(leader_mask: np.ndarray | Formation | None, params: ControlParams):
+    if isinstance(leader_mask, Formation):
+        plan = _plan(leader_mask, params)
+        return plan.v_min_mps, plan.v_max_mps
+    return _speed_limits(leader_mask, params)
 
 
 def velocity_command(
@@ -152,11 +198,12 @@ def velocity_command(
     accel_ne_mps2: np.ndarray,
     dt_s: float,
     params: ControlParams,
-    leader_mask: np.ndarray | None = None,
+    leader_mask: np.ndarray | Formation | None = None,
 ) -> np.ndarray:
-    """(n, 2) velocity setpoint ``clamp(v + a dt)`` (eq. 14); ``leader_mask`` (n,) bool selects the leader limits."""
-    v_min, v_max = _speed_limits(leader_mask, params)
-    return clamp_speed(vel_ne_mps + accel_ne_mps2 * dt_s, v_min, v_max)
+    """(n, 2) velocity setpoint ``clamp(v + a dt)`` (eq. 14). ``leader_mask`` (n,) bool, or the Formation (faster:
+    its limits are cached), selects the leader limits; None applies the follower limits to all."""
+    v_min, v_max = _limits_for(leader_mask, params)
+    return as_ne(_clamp_speed_c(as_complex(vel_ne_mps) + as_complex(accel_ne_mps2) * dt_s, v_min, v_max))
 
 
 def integrate(
@@ -165,8 +212,11 @@ def integrate(
     accel_ne_mps2: np.ndarray,
     dt_s: float,
     params: ControlParams,
-    leader_mask: np.ndarray | None = None,
+    leader_mask: np.ndarray | Formation | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(pos (n, 2), vel (n, 2)) after one step of eqs. (14)-(15): ``v' = clamp(v + a dt)``, ``p' = p + v' dt``."""
-    vel = velocity_command(vel_ne_mps, accel_ne_mps2, dt_s, params, leader_mask)
-    return pos_ne_m + vel * dt_s, vel
+    """(pos (n, 2), vel (n, 2)) after one step of eqs. (14)-(15): ``v' = clamp(v + a dt)``, ``p' = p + v' dt``.
+
+    ``leader_mask`` as in ``velocity_command``."""
+    v_min, v_max = _limits_for(leader_mask, params)
+    vel = _clamp_speed_c(as_complex(vel_ne_mps) + as_complex(accel_ne_mps2) * dt_s, v_min, v_max)
+    return as_ne(as_complex(pos_ne_m) + vel * dt_s), as_ne(vel)

@@ -93,19 +93,20 @@ def stress_matrix(nominal: np.ndarray, edges: tuple[tuple[int, int], ...] | list
     k = q.shape[1]
     if k == 0:
         return np.zeros((n, n))
-    sym = _sym_basis(k)
     non_edges = [(i, j) for i in range(n) for j in range(i + 1, n) if (i, j) not in edge_set]
     if non_edges:
+        sym = _sym_basis(k)
         ii, jj = np.array(non_edges).T
-        qi, qj = q[ii], q[jj]  # (e, k)
-        constraints = np.einsum("ea,sab,eb->es", qi, sym, qj)
+        constraints = np.einsum("ea,sab,eb->es", q[ii], sym, q[jj])
         free = scipy.linalg.null_space(constraints)  # (s, f)
+        if free.shape[1] == 0:
+            raise FormationError(
+                f"the graph with {len(edge_set)} edges admits no equilibrium stress for this formation"
+            )
+        basis = np.tensordot(free.T, sym, axes=1)  # (f, k, k), orthonormal because free has orthonormal columns
+        m = _max_min_eig(basis)
     else:
-        free = np.eye(sym.shape[0])
-    if free.shape[1] == 0:
-        raise FormationError(f"the graph with {len(edge_set)} edges admits no equilibrium stress for this formation")
-    basis = np.tensordot(free.T, sym, axes=1)  # (f, k, k), orthonormal because free has orthonormal columns
-    m = _max_min_eig(basis)
+        m = np.eye(k)  # complete graph: every M is feasible and the identity maximises lambda_min / ||M||_F
     if np.linalg.eigvalsh(m)[0] <= 1e-7:
         raise FormationError(
             f"the graph with {len(edge_set)} edges admits no positive semi-definite stress of rank {n - d - 1} "

@@ -1,0 +1,70 @@
+"""Median time of one control step (control_accel + integrate) per swarm size and obstacle count.
+
+Usage: python bench/control_step.py [--json] [--repeats N]
+Targets on a 2-core machine: < 25 us at n = 4 and < 400 us at n = 256 with 30 obstacles; the paper scenario
+(n = 6, 3 obstacles, 43 000 steps) in < 1.5 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from groundstation.core import ControlParams, Obstacles, control_accel, integrate, make_formation, slot_positions_ne
+
+SIZES = (4, 6, 16, 64, 256)
+OBSTACLE_COUNTS = (3, 30)
+
+
+def _formation(n: int):
+    return make_formation("triangle" if n == 6 else "square", n, 250.0)
+
+
+def bench_case(n: int, m: int, repeats: int) -> float:
+    """Median seconds of one step for ``n`` vehicles among ``m`` obstacles (some vehicles inside their bands)."""
+    rng = np.random.default_rng(n * 100 + m)
+    f = _formation(n)
+    params = ControlParams.paper()
+    slots = slot_positions_ne(f, [0.0, 0.0], 0.3)
+    slot_vel = np.tile([45.0, 0.0], (n, 1))
+    pos = slots + rng.normal(scale=30.0, size=(n, 2))
+    vel = rng.normal(scale=10.0, size=(n, 2))
+    span = np.ptp(slots, axis=0).max() + 500.0
+    obstacles = Obstacles(rng.uniform(-span / 2, span / 2, (m, 2)), np.full(m, 100.0), np.full(m, 300.0))
+    leaders = f.leader_mask
+    dt = 0.01
+    times = np.empty(repeats)
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        acc = control_accel(pos, vel, slots, slot_vel, f, obstacles, params)
+        new_pos, new_vel = integrate(pos, vel, acc, dt, params, leaders)
+        times[k] = time.perf_counter() - t0
+    del new_pos, new_vel
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeats", type=int, default=2000)
+    args = parser.parse_args()
+    results = [
+        {"n": n, "obstacles": m, "median_us": round(bench_case(n, m, args.repeats) * 1e6, 2)}
+        for n in SIZES for m in OBSTACLE_COUNTS
+    ]
+    paper = next(r for r in results if r["n"] == 6 and r["obstacles"] == 3)
+    summary = {"steps": results, "paper_scenario_43000_steps_s": round(paper["median_us"] * 43000 / 1e6, 3)}
+    if args.json:
+        print(json.dumps(summary))
+        return
+    print(f"{'n':>5} {'obstacles':>9} {'median us':>10}")
+    for r in results:
+        print(f"{r['n']:>5} {r['obstacles']:>9} {r['median_us']:>10.1f}")
+    print(f"paper scenario (n=6, 3 obstacles, 43000 steps): {summary['paper_scenario_43000_steps_s']} s")
+
+
+if __name__ == "__main__":
+    main()
