@@ -134,6 +134,8 @@ def _message(err: ErrorDetails) -> str:
     """pydantic's message, or a shorter one naming the value when ``expected`` says the rest."""
     if err["type"] == "missing":
         return "required key is missing"
+    if err["type"] == "too_short":
+        return f"has {err['ctx'].get('actual_length')} item(s)"
     if err["type"] in _EXPECTED_BY_TYPE or err["type"] in ("literal_error", "enum") or set(err.get("ctx") or {}) & set(_BOUNDS):
         return f"invalid value {err['input']!r}"
     return err["msg"].removeprefix("Value error, ")

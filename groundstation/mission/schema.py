@@ -314,9 +314,12 @@ def _normalise_step(raw: Any) -> Any:
         body = {}
     elif not isinstance(body, dict):
         if kind not in _SCALAR_FIELD:
-            raise PydanticCustomError(
-                "step_value", "{kind} takes no value", {"kind": kind, "expected": f"just '{kind}'"}
-            )
+            model = STEP_MODELS[kind]
+            if len(model.model_fields) == 1:  # only ``kind``
+                raise PydanticCustomError("step_value", "{kind} takes no value", {"kind": kind,
+                                                                                   "expected": f"just '{kind}'"})
+            raise PydanticCustomError("step_value", "{kind} takes a mapping of options",
+                                      {"kind": kind, "expected": allowed_keys(model)})
         body = {_SCALAR_FIELD[kind]: body}
     return {"kind": kind, **body}
 
