@@ -1,24 +1,20 @@
 """Offline simulation of a mission with the pure core: 2-D double integrators (Zhang et al. 2024, Eqs. 13-15).
 
-The leaders' reference is sampled once for every time step (``Reference.sample``); each step then runs
-``core.control_accel`` and ``core.integrate`` for the whole fleet. Obstacles and the vehicle-vehicle separation
-force are zero beyond their influence distances, so they are left out of the call while no vehicle can be in range
-(a distance check repeated only when, at the fastest allowed speed, a vehicle could have come into range): the
-result is identical and the ~430 s paper run stays cheap.
+The leaders' reference is sampled once for every time step (``Reference.sample``, vectorised); each step then
+runs ``core.control_accel`` and ``core.integrate`` for the whole fleet (no per-vehicle Python loop).
 
 Metrics (``SimulationMetrics``): distances are horizontal, metres; "vehicle 1" is the first fleet entry.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from groundstation.core import ControlParams, Obstacles, control_accel, integrate, pairwise_distances
+from groundstation.core import ControlParams, Obstacles, control_accel, integrate
 from groundstation.mission.convert import control_params, obstacles_ne
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission
@@ -82,41 +78,10 @@ def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
 def _run(pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, slots_vel: np.ndarray, formation_index: np.ndarray,
          reference: Reference, obstacles: Obstacles, params: ControlParams, dt: float) -> None:
     """Fill ``pos``/``vel`` (T, n, 2) from their first rows, one core control step per time step."""
-    quiet = dataclasses.replace(params, separation_enabled=False)
-    none = Obstacles.empty()
-    fastest = max(params.v_max_mps, params.leader_speed_mps) * dt  # largest move in one step, metres
-    reach = obstacles.influence_radius_m * max(1.0, params.eta1)
-    obstacles_free_until = separation_free_until = 0  # before these steps, no vehicle can be in range
-    for k in range(len(pos) - 1):
-        p, v = pos[k], vel[k]
-        if k >= obstacles_free_until:
-            obstacles_free_until = k + _steps_out_of_range(_obstacle_gap_m(p, obstacles, reach), fastest)
-        if params.separation_enabled and k >= separation_free_until:
-            gap = _pair_gap_m(p) - params.separation_influence_m
-            separation_free_until = k + _steps_out_of_range(gap, 2 * fastest)
-        formation = reference.formations[formation_index[k]]
-        accel = control_accel(p, v, slots[k], slots_vel[k], formation,
-                              none if k < obstacles_free_until else obstacles,
-                              quiet if k < separation_free_until else params)
-        pos[k + 1], vel[k + 1] = integrate(p, v, accel, dt, params, formation.leader_mask)
-
-
-def _steps_out_of_range(gap_m: float, step_m: float) -> int:
-    """Steps during which a gap of ``gap_m`` cannot close when it shrinks by at most ``step_m`` per step."""
-    return int(min(gap_m / step_m, 1e9)) if gap_m > 0 else 0
-
-
-def _obstacle_gap_m(pos_ne_m: np.ndarray, obstacles: Obstacles, reach_m: np.ndarray) -> float:
-    """Smallest distance from a vehicle to the edge of an obstacle's range (negative inside); inf if none."""
-    if not len(obstacles):
-        return float("inf")
-    diff = pos_ne_m[:, None, :] - obstacles.centers_ne_m[None, :, :]
-    return float((np.sqrt(np.einsum("nmk,nmk->nm", diff, diff)) - reach_m).min())
-
-
-def _pair_gap_m(pos_ne_m: np.ndarray) -> float:
-    d = pairwise_distances(pos_ne_m)
-    return float(d[np.triu_indices(len(d), 1)].min()) if len(d) > 1 else float("inf")
+    formations = [reference.formations[i] for i in formation_index[:-1]]
+    for k, formation in enumerate(formations):
+        accel = control_accel(pos[k], vel[k], slots[k], slots_vel[k], formation, obstacles, params)
+        pos[k + 1], vel[k + 1] = integrate(pos[k], vel[k], accel, dt, params, formation)
 
 
 def _metrics(t: np.ndarray, pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, leaders: np.ndarray,
