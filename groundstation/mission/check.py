@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core import inside_geofence
 from groundstation.errors import FormationError, MissionError
 from groundstation.link.urls import parse_connection
-from groundstation.core import inside_geofence
 from groundstation.mission.convert import geofence, obstacles_ne
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import FormationStep, GotoStep, Mission, TakeoffStep

@@ -18,15 +18,15 @@ def geodetic_origin(mission: Mission) -> GeodeticOrigin | None:
 def control_params(mission: Mission, mass_kg: float = 1.0, **overrides: float | str | bool) -> ControlParams:
     """``core.ControlParams`` from the mission's gains and limits; ``overrides`` replace fields (e.g. zeta1=0)."""
     g, lim = mission.gains, mission.limits
-    fields = dict(
-        kp=g.kp, kv=g.kv, leader_kp=g.leader_kp, leader_kv=g.leader_kv, beta1=g.beta1, zeta1=g.zeta1,
-        eta1=g.eta1, rotation_rule=g.rotation_rule, mass_kg=mass_kg,
-        v_min_mps=lim.min_speed_mps, v_max_mps=lim.max_speed_mps, leader_speed_mps=lim.max_speed_mps,
-        a_max_mps2=lim.max_accel_mps2, separation_enabled=g.separation_gain > 0,
-        separation_min_m=lim.min_separation_m,
-        separation_influence_m=lim.separation_influence_m or 3.0 * lim.min_separation_m,
-        separation_gain=g.separation_gain,
-    )
+    fields = {
+        "kp": g.kp, "kv": g.kv, "leader_kp": g.leader_kp, "leader_kv": g.leader_kv, "beta1": g.beta1,
+        "zeta1": g.zeta1, "eta1": g.eta1, "rotation_rule": g.rotation_rule, "mass_kg": mass_kg,
+        "v_min_mps": lim.min_speed_mps, "v_max_mps": lim.max_speed_mps, "leader_speed_mps": lim.max_speed_mps,
+        "a_max_mps2": lim.max_accel_mps2, "separation_enabled": g.separation_gain > 0,
+        "separation_min_m": lim.min_separation_m,
+        "separation_influence_m": lim.separation_influence_m or 3.0 * lim.min_separation_m,
+        "separation_gain": g.separation_gain,
+    }
     return ControlParams(**{**fields, **overrides})
 
 

@@ -16,13 +16,14 @@ north, clockwise (``core.formation``); slot velocities are exact derivatives of 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
 
 from groundstation.core.formation import Formation, make_formation, rotation_ne
 from groundstation.errors import MissionError
-from groundstation.mission.schema import FormationStep, GotoStep, HoldStep, Mission, TakeoffStep
+from groundstation.mission.schema import FormationStep, GotoStep, HoldStep, Mission, Step, TakeoffStep
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,7 @@ class _Builder:
         self.t = 0.0
         self.pos = np.asarray(start_center_ne_m, dtype=float)
         self.segments: list[tuple[float, bool, np.ndarray, np.ndarray, np.ndarray, float, float, float]] = []
-        self.blends: list[tuple[float, float, bool, float, np.ndarray]] = []
+        self.blends: list[tuple[float, float, bool, float, np.ndarray, np.ndarray]] = []
         self.formations: list[Formation] = []
         self.formation_start_s: list[float] = []
         self.cache: dict[tuple[str, float], Formation] = {}
@@ -156,13 +157,13 @@ class _Builder:
     def blend(self, duration_s: float, heading_rad: float, body: np.ndarray, linear: bool = False) -> None:
         self.blends.append((self.t, duration_s, linear, heading_rad, body, _bulge(self.body, body)))
 
-    def run_formation(self, index: int, step: FormationStep) -> None:
+    def run_formation(self, step: FormationStep) -> None:
         spacing = step.spacing_m if step.spacing_m is not None else self.mission.spacing_m
         target = self.formation(step.shape, spacing)
         heading = np.radians(step.heading_deg) if step.heading_deg is not None else self.heading
         if self.body is None:  # the first formation is in force from mission time 0
+            self.blend(0.0, float(heading), target.body_slots_m)
             self.body, self.heading = target.body_slots_m, float(heading)
-            self.blend(0.0, self.heading, self.body)
             self.formations.append(target)
             self.formation_start_s.append(0.0)
             return
@@ -180,19 +181,19 @@ class _Builder:
         for wp in step.waypoints_ne_m:
             if np.linalg.norm(np.asarray(wp) - points[-1]) > 1e-9:
                 points.append(np.asarray(wp, dtype=float))
-        legs = [b - a for a, b in zip(points[:-1], points[1:], strict=False)]
+        legs = [b - a for a, b in itertools.pairwise(points)]
         if not legs:
             return
         lengths = [float(np.linalg.norm(v)) for v in legs]
         units = [v / length for v, length in zip(legs, lengths, strict=True)]
-        turns = [float(np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w)) for u, w in zip(units[:-1], units[1:], strict=True)]
+        turns = [float(np.arctan2(u[0] * w[1] - u[1] * w[0], u @ w)) for u, w in itertools.pairwise(units)]
         cut = [0.0] + [step.corner_radius_m * np.tan(abs(a) / 2) for a in turns] + [0.0]
         for k, length in enumerate(lengths):
             if cut[k] + cut[k + 1] > length + 1e-6:
                 raise MissionError(
                     f"corner radius {step.corner_radius_m:g} m does not fit leg {k + 1} ({length:.1f} m long)",
                     field=f"steps[{index}].goto.corner_radius_m",
-                    expected=f"a radius whose arcs fit the legs, or 0 for sharp corners",
+                    expected="a radius whose arcs fit the legs, or 0 for sharp corners",
                 )
         for k, (unit, length) in enumerate(zip(units, lengths, strict=True)):
             straight = length - cut[k] - cut[k + 1]
@@ -234,7 +235,7 @@ def _bulge(start_m: np.ndarray | None, delta_m: np.ndarray) -> np.ndarray:
     return good[np.argmin(np.abs(good))] * perp
 
 
-def _step_text(step: object, mission: Mission) -> str:
+def _step_text(step: Step, mission: Mission) -> str:
     if isinstance(step, TakeoffStep):
         return f"takeoff to {step.altitude_m or mission.altitude_m:g} m"
     if isinstance(step, FormationStep):
@@ -247,7 +248,7 @@ def _step_text(step: object, mission: Mission) -> str:
         return f"goto ({last[0]:g}, {last[1]:g}) m NE at {step.speed_mps:g} m/s"
     if isinstance(step, HoldStep):
         return f"hold {step.duration_s:g} s"
-    return {"land": "land", "rtl": "return to launch"}[getattr(step, "kind")]
+    return {"land": "land", "rtl": "return to launch"}[step.kind]
 
 
 class Reference:
@@ -286,11 +287,11 @@ class Reference:
         start = mission.start_center_ne_m if start_center_ne_m is None else start_center_ne_m
         builder = _Builder(mission, np.asarray(start, dtype=float))
         first = next(i for i, s in enumerate(mission.steps) if isinstance(s, FormationStep))
-        builder.run_formation(first, mission.steps[first])  # in force from time 0
+        builder.run_formation(mission.steps[first])  # in force from time 0
         for index, step in enumerate(mission.steps):
             builder.step_start_s.append(float(builder.t))
             if isinstance(step, FormationStep) and index != first:
-                builder.run_formation(index, step)
+                builder.run_formation(step)
             elif isinstance(step, GotoStep):
                 builder.run_goto(index, step)
             elif isinstance(step, HoldStep):

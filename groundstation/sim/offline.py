@@ -114,7 +114,7 @@ def write_csv(result: SimulationResult, path: Path, every_s: float = 0.1) -> Pat
     """Write the states every ``every_s`` seconds (all steps if coarser): t_s, then per vehicle <id>_north_m,
     <id>_east_m, <id>_vn_mps, <id>_ve_mps, <id>_slot_north_m, <id>_slot_east_m."""
     dt = float(result.t_s[1] - result.t_s[0]) if len(result.t_s) > 1 else every_s
-    rows = slice(None, None, max(1, int(round(every_s / dt))))
+    rows = slice(None, None, max(1, round(every_s / dt)))
     blocks = [result.pos_ne_m, result.vel_ne_mps, result.slots_ne_m]
     per_vehicle = np.concatenate(blocks, axis=2)[rows]  # (T', n, 6)
     table = np.column_stack([result.t_s[rows], per_vehicle.reshape(per_vehicle.shape[0], -1)])

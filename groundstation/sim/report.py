@@ -36,15 +36,15 @@ def format_summary(summary: dict[str, Any]) -> str:
     arrival = summary["time_to_target_s"]
     lo, hi = summary["follower_speed_mps"]
     lines = [
-        f"{summary['mission']}: {summary['duration_s']:.1f} s simulated in {summary['steps']} steps "
-        f"({summary['compute_s']:.2f} s compute){'' if summary['rotation'] else ', rotational force off'}",
+        (f"{summary['mission']}: {summary['duration_s']:.1f} s simulated in {summary['steps']} steps "
+         f"({summary['compute_s']:.2f} s compute){'' if summary['rotation'] else ', rotational force off'}"),
         f"  collisions: {summary['collisions']}   min separation: {summary['min_separation_m']:.1f} m",
         "  closest approach to obstacle centres: "
         + (", ".join(f"{d:.1f} m" for d in summary["min_obstacle_distance_m"]) or "no obstacles"),
         "  final distance from vehicle 1: "
         + ", ".join(f"{sid}: {d:.1f} m" for sid, d in zip(ids, summary["final_distance_from_1_m"], strict=True)),
-        f"  target: {'reached at ' + format(arrival, '.1f') + ' s' if arrival is not None else 'NOT reached'}"
-        f" (final slot error {summary['final_slot_error_m']:.2f} m)",
+        (f"  target: {'reached at ' + format(arrival, '.1f') + ' s' if arrival is not None else 'NOT reached'}"
+         f" (final slot error {summary['final_slot_error_m']:.2f} m)"),
         f"  follower speed: {lo:.1f} to {hi:.1f} m/s",
         f"  wrote {len(summary['files'])} files to {Path(summary['files'][0]).parent}",
     ]
