@@ -214,7 +214,10 @@ class GroundStationApp(App[None]):
             self._refuse("formation", str(exc))
             return
         shape = shape or chosen
-        self._send(f"formation {shape}", self.station.set_formation(shape, spacing_m=spacing_m, heading_deg=heading_deg))
+        self._send(
+            f"formation {shape}",
+            self.station.set_formation(shape, spacing_m=spacing_m, heading_deg=heading_deg),
+        )
 
     def on_input_submitted(self, event: Input.Submitted) -> None:
         """Enter in the spacing or heading box applies the formation."""

@@ -45,18 +45,20 @@ class BrailleCanvas:
 
     def line(self, x0: float, y0: float, x1: float, y1: float, style: Style, *, every: int = 1) -> None:
         """Straight line between two dots; ``every=2`` draws it dotted."""
-        steps = max(int(math.ceil(max(abs(x1 - x0), abs(y1 - y0)))), 1)
+        steps = max(math.ceil(max(abs(x1 - x0), abs(y1 - y0))), 1)
         for i in range(0, steps + 1, every):
             t = i / steps
             self.dot(x0 + (x1 - x0) * t, y0 + (y1 - y0) * t, style)
 
-    def circle(self, cx: float, cy: float, r: float, style: Style, *, filled: bool = False, every: int = 1) -> None:
+    def circle(
+        self, cx: float, cy: float, r: float, style: Style, *, filled: bool = False, every: int = 1
+    ) -> None:
         """Circle of radius ``r`` dots (at least one dot); ``filled`` fills the disc."""
         if filled:
-            ri = int(math.ceil(r))
+            ri = math.ceil(r)
             for dy in range(-ri, ri + 1):
                 half = math.sqrt(max(r * r - dy * dy, 0.0))
-                for dx in range(int(math.floor(-half)), int(math.ceil(half)) + 1):
+                for dx in range(math.floor(-half), math.ceil(half) + 1):
                     self.dot(cx + dx, cy + dy, style)
             self.dot(cx, cy, style)
             return
@@ -67,7 +69,7 @@ class BrailleCanvas:
 
     def text(self, x: float, y: float, label: str, style: Style) -> None:
         """Write ``label`` in the cells starting at the cell holding dot (x, y); text hides dots."""
-        col, row = int(round(x)) // 2, int(round(y)) // 4
+        col, row = round(x) // 2, round(y) // 4
         if not 0 <= row < self.rows:
             return
         for i, char in enumerate(label):

@@ -70,7 +70,9 @@ COMMANDS: tuple[CommandSpec, ...] = (
     CommandSpec("connect", "connect", "Connect", "c", False, "connect to every vehicle of the mission"),
     CommandSpec("arm", "arm", "Arm", "a", True, "arm"),
     CommandSpec("takeoff", "takeoff", "Take off", "t", True, "take off to the mission altitude"),
-    CommandSpec("formation_start", "start_formation", "Formation", "f", False, "start formation flight (offboard)"),
+    CommandSpec(
+        "formation_start", "start_formation", "Formation", "f", False, "start formation flight (offboard)"
+    ),
     CommandSpec("formation_stop", "stop_formation", "Stop", "s", False, "stop formation flight, hold"),
     CommandSpec("hold", "hold", "Hold", "h", True, "hold position"),
     CommandSpec("land", "land", "Land", "l", True, "land where they are"),
@@ -82,7 +84,17 @@ COMMANDS: tuple[CommandSpec, ...] = (
     CommandSpec("mission_abort", "abort_mission", "Abort", "x", False, "abort the mission, all hold"),
 )
 BY_NAME = {c.name: c for c in COMMANDS}
-FLEET_BUTTONS = ("connect", "arm", "takeoff", "formation_start", "formation_stop", "hold", "land", "rtl", "kill")
+FLEET_BUTTONS = (
+    "connect",
+    "arm",
+    "takeoff",
+    "formation_start",
+    "formation_stop",
+    "hold",
+    "land",
+    "rtl",
+    "kill",
+)
 VEHICLE_BUTTONS = tuple(c.name for c in COMMANDS if c.per_vehicle)
 MISSION_BUTTONS = ("mission_run", "mission_pause", "mission_resume", "mission_abort")
 SHAPES = ("square", "triangle", "line")

@@ -48,10 +48,20 @@ class FormationPicker(Horizontal):
     def compose(self) -> ComposeResult:
         yield Label("Formation:")
         yield Select([(s, s) for s in SHAPES], value=SHAPES[0], allow_blank=False, compact=True, id="shape")
-        yield Input(placeholder="spacing", type="number", compact=True, id="spacing",
-                    tooltip="formation spacing in metres (empty: keep)")
-        yield Input(placeholder="heading", type="number", compact=True, id="heading",
-                    tooltip="formation heading in degrees from north (empty: keep)")
+        yield Input(
+            placeholder="spacing",
+            type="number",
+            compact=True,
+            id="spacing",
+            tooltip="formation spacing in metres (empty: keep)",
+        )
+        yield Input(
+            placeholder="heading",
+            type="number",
+            compact=True,
+            id="heading",
+            tooltip="formation heading in degrees from north (empty: keep)",
+        )
         yield Button("Apply", id="formation-set_formation", compact=True)
 
     def values(self) -> tuple[str, float | None, float | None]:

@@ -12,7 +12,7 @@ import asyncio
 import concurrent.futures
 import threading
 from collections.abc import Callable, Coroutine
-from typing import Any
+from typing import Any, Self
 
 from groundstation.state import StationSnapshot
 from groundstation.station import Station
@@ -43,7 +43,7 @@ class EngineThread:
             raise RuntimeError("engine thread not started")
         return self._station
 
-    def __enter__(self) -> EngineThread:
+    def __enter__(self) -> Self:
         self._thread.start()
         try:
             self._ready.result(timeout=START_TIMEOUT_S)
@@ -74,7 +74,7 @@ class EngineThread:
                 self._station = station
                 self._ready.set_result(None)
                 await self._stop.wait()
-        except BaseException as exc:  # handed to the thread that entered us
+        except BaseException as exc:  # noqa: BLE001 - handed to the thread that entered us
             if self._ready.done():
                 self._error = exc
             else:

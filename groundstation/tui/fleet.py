@@ -19,7 +19,13 @@ LINK_STYLE = {
     LinkStatus.NOT_CONNECTED: "dim",
 }
 SHORT_MODE = {"RETURN_TO_LAUNCH": "RTL", "POSCTL": "POSCTL", "UNKNOWN": "?"}
-SHORT_LANDED = {"ON_GROUND": "ground", "TAKING_OFF": "takeoff", "IN_AIR": "air", "LANDING": "landing", "UNKNOWN": "?"}
+SHORT_LANDED = {
+    "ON_GROUND": "ground",
+    "TAKING_OFF": "takeoff",
+    "IN_AIR": "air",
+    "LANDING": "landing",
+    "UNKNOWN": "?",
+}
 
 COLUMNS = (  # (key, header, width in cells): fixed, so that updates never re-lay the screen out
     ("id", "ID", 3),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 
@@ -71,9 +72,11 @@ def _vehicle_style(v: VehicleSnapshot) -> Style:
     return STYLE_LOST if v.link is LinkStatus.LOST else STYLE_ROLE[v.role]
 
 
-def _polyline(canvas: BrailleCanvas, pts: list[tuple[float, float]], style: Style, *, closed: bool, every: int) -> None:
-    ends = list(zip(pts, pts[1:] + pts[:1])) if closed and len(pts) > 2 else list(zip(pts, pts[1:]))
-    for (x0, y0), (x1, y1) in ends:
+def _polyline(
+    canvas: BrailleCanvas, pts: list[tuple[float, float]], style: Style, *, closed: bool, every: int
+) -> None:
+    ring = pts + pts[:1] if closed and len(pts) > 2 else pts
+    for (x0, y0), (x1, y1) in itertools.pairwise(ring):
         canvas.line(x0, y0, x1, y1, style, every=every)
 
 
@@ -99,7 +102,7 @@ def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[BrailleCanvas
 
 
 def _fmt_scale(metres_per_col: float) -> str:
-    digits = max(0, 1 - int(math.floor(math.log10(metres_per_col)))) if metres_per_col > 0 else 1
+    digits = max(0, 1 - math.floor(math.log10(metres_per_col))) if metres_per_col > 0 else 1
     return f"1 col = {metres_per_col:.{min(digits, 3)}f} m"
 
 
@@ -128,8 +131,10 @@ class MapView(Widget):
             return
         canvas, metres_per_col = draw_map(self._snap, self.content_size.width, self.content_size.height)
         base = self.rich_style
-        self._strips = [Strip([Segment(text, base + style if style else base) for text, style in runs])
-                        for runs in canvas.runs()]
+        self._strips = [
+            Strip([Segment(text, base + style if style else base) for text, style in runs])
+            for runs in canvas.runs()
+        ]
         self.border_subtitle = f"{_fmt_scale(metres_per_col)}  [green]+[/] slot  [red]\u25cf[/] obstacle"
         self.refresh()
 

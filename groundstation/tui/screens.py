@@ -22,7 +22,9 @@ class ConfirmScreen(ModalScreen[bool]):
     ConfirmScreen Button { margin: 0 2; }
     """
 
-    def __init__(self, title: str, message: str, *, confirm_key: str = "y", confirm_label: str = "Yes") -> None:
+    def __init__(
+        self, title: str, message: str, *, confirm_key: str = "y", confirm_label: str = "Yes"
+    ) -> None:
         super().__init__()
         self._title = title
         self._message = message
@@ -33,9 +35,13 @@ class ConfirmScreen(ModalScreen[bool]):
         with Vertical():
             yield Static(Text(self._title, style="bold red"))
             yield Static(self._message)
-            yield Static(Text(f"Press {self.confirm_key.upper()} to confirm, any other key cancels.", style="bold"))
+            yield Static(
+                Text(f"Press {self.confirm_key.upper()} to confirm, any other key cancels.", style="bold")
+            )
             with Horizontal():
-                yield Button(f"{self._confirm_label} ({self.confirm_key.upper()})", variant="error", id="confirm")
+                yield Button(
+                    f"{self._confirm_label} ({self.confirm_key.upper()})", variant="error", id="confirm"
+                )
                 yield Button("Cancel (Esc)", id="cancel")
 
     def on_key(self, event: events.Key) -> None:
@@ -72,7 +78,9 @@ def help_text() -> Text:
     ):
         out.append(f"  {key:<8}", style="bold cyan")
         out.append(f"{text}\n")
-    out.append("\nA command that does not apply now is disabled; hover it or press its key to see why.", style="dim")
+    out.append(
+        "\nA command that does not apply now is disabled; hover it or press its key to see why.", style="dim"
+    )
     return out
 
 

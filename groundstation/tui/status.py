@@ -8,8 +8,16 @@ from textual.widgets import RichLog, Static
 from groundstation.state import Event, StationSnapshot
 
 LEVEL_STYLE = {"info": "", "warning": "yellow", "error": "bold red"}
-KIND_STYLE = {"command": "cyan", "refused": "red", "statustext": "magenta", "failsafe": "bold red",
-              "formation": "green", "mission": "blue", "link": "yellow", "info": "dim"}
+KIND_STYLE = {
+    "command": "cyan",
+    "refused": "red",
+    "statustext": "magenta",
+    "failsafe": "bold red",
+    "formation": "green",
+    "mission": "blue",
+    "link": "yellow",
+    "info": "dim",
+}
 
 
 def status_text(snap: StationSnapshot, message: Text | str = "") -> Text:
@@ -22,8 +30,10 @@ def status_text(snap: StationSnapshot, message: Text | str = "") -> Text:
     if snap.min_separation_m is not None:
         out.append(f" | min sep {snap.min_separation_m:.1f} m")
     shape = f"{snap.formation} {snap.spacing_m:g} m {snap.heading_deg:g}\u00b0"
-    out.append(f" | {shape}{' flying' if snap.formation_active else ''}",
-               style="green" if snap.formation_active else "")
+    out.append(
+        f" | {shape}{' flying' if snap.formation_active else ''}",
+        style="green" if snap.formation_active else "",
+    )
     mission = snap.mission_state if not snap.mission_step else f"{snap.mission_state} {snap.mission_step}"
     out.append(f" | mission {mission}")
     out.append("\n")

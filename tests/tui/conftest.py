@@ -21,8 +21,14 @@ ROLES = (Role.LEADER, Role.LEADER, Role.FOLLOWER, Role.FOLLOWER)
 def not_connected() -> StationSnapshot:
     """Four mission vehicles, nothing heard yet."""
     vehicles = tuple(VehicleSnapshot(system_id=i + 1, role=ROLES[i], slot=i) for i in range(4))
-    return StationSnapshot(time_s=0.0, vehicles=vehicles, formation="square", formation_active=False,
-                           spacing_m=5.0, heading_deg=0.0)
+    return StationSnapshot(
+        time_s=0.0,
+        vehicles=vehicles,
+        formation="square",
+        formation_active=False,
+        spacing_m=5.0,
+        heading_deg=0.0,
+    )
 
 
 @pytest.fixture
@@ -33,11 +39,25 @@ def in_formation() -> StationSnapshot:
     ages = (0.05, 0.08, 1.6, 7.2)
     vehicles = tuple(
         VehicleSnapshot(
-            system_id=i + 1, role=ROLES[i], slot=i, link=links[i], link_age_s=ages[i],
-            flight_mode="OFFBOARD", armed=True, landed_state="IN_AIR", in_air=True, health_ok=True,
-            battery_pct=92.0 - i, gps_fix="FIX_3D", gps_satellites=12 - i,
-            pos_ned_m=(slots[i][0] + 0.4, slots[i][1] - 0.3, -5.0), vel_ned_mps=(1.2, 0.8, 0.0),
-            yaw_deg=33.7, altitude_m=5.0, slot_error_m=0.5, setpoint_age_s=0.02,
+            system_id=i + 1,
+            role=ROLES[i],
+            slot=i,
+            link=links[i],
+            link_age_s=ages[i],
+            flight_mode="OFFBOARD",
+            armed=True,
+            landed_state="IN_AIR",
+            in_air=True,
+            health_ok=True,
+            battery_pct=92.0 - i,
+            gps_fix="FIX_3D",
+            gps_satellites=12 - i,
+            pos_ned_m=(slots[i][0] + 0.4, slots[i][1] - 0.3, -5.0),
+            vel_ned_mps=(1.2, 0.8, 0.0),
+            yaw_deg=33.7,
+            altitude_m=5.0,
+            slot_error_m=0.5,
+            setpoint_age_s=0.02,
             last_status_text="GPS glitch" if i == 3 else "",
         )
         for i in range(4)
@@ -50,12 +70,22 @@ def in_formation() -> StationSnapshot:
         Event(44.0, "link", "link lost", system_id=4, level="error"),
     )
     return StationSnapshot(
-        time_s=45.0, vehicles=vehicles, formation="square", formation_active=True, spacing_m=5.0,
-        heading_deg=0.0, slots_ned_m=slots, leader_path_ned_m=((0.0, 0.0), (20.0, 10.0), (40.0, 10.0), (60.0, 0.0)),
+        time_s=45.0,
+        vehicles=vehicles,
+        formation="square",
+        formation_active=True,
+        spacing_m=5.0,
+        heading_deg=0.0,
+        slots_ned_m=slots,
+        leader_path_ned_m=((0.0, 0.0), (20.0, 10.0), (40.0, 10.0), (60.0, 0.0)),
         obstacles=(Obstacle(35.0, 3.0, 2.0, 6.0),),
         geofence_ned_m=((-10.0, -20.0), (70.0, -20.0), (70.0, 30.0), (-10.0, 30.0)),
-        min_separation_m=4.6, formation_error_m=0.5, mission_step="2/4 goto (40, 10)", mission_state="running",
-        loop=LoopStatistics(rate_hz=20.0, ticks=900, lateness_p50_s=0.0008, lateness_p99_s=0.0031,
-                            lateness_max_s=0.006),
+        min_separation_m=4.6,
+        formation_error_m=0.5,
+        mission_step="2/4 goto (40, 10)",
+        mission_state="running",
+        loop=LoopStatistics(
+            rate_hz=20.0, ticks=900, lateness_p50_s=0.0008, lateness_p99_s=0.0031, lateness_max_s=0.006
+        ),
         events=events,
     )

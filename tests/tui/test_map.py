@@ -18,11 +18,20 @@ def test_north_is_up_east_is_right_and_far_obstacles_fit() -> None:
         VehicleSnapshot(system_id=1, role=Role.LEADER, slot=0, pos_ned_m=(40.0, 0.0, -5.0)),
         VehicleSnapshot(system_id=2, role=Role.FOLLOWER, slot=1, pos_ned_m=(0.0, 40.0, -5.0)),
     )
-    snap = StationSnapshot(time_s=0.0, vehicles=vehicles, formation="line", formation_active=False,
-                           spacing_m=5.0, heading_deg=0.0, obstacles=(Obstacle(-200.0, 0.0, 5.0, 10.0),))
+    snap = StationSnapshot(
+        time_s=0.0,
+        vehicles=vehicles,
+        formation="line",
+        formation_active=False,
+        spacing_m=5.0,
+        heading_deg=0.0,
+        obstacles=(Obstacle(-200.0, 0.0, 5.0, 10.0),),
+    )
     canvas, metres_per_col = draw_map(snap, 40, 16)
     text = canvas.to_text()
     (row1, col1), (row2, col2) = _where(text.plain, "1"), _where(text.plain, "2")
     assert row1 < row2 and col2 > col1
     assert 5.0 < metres_per_col < 40.0  # zoomed out far enough for the obstacle 200 m south
-    assert any("\u2800" < ch <= "\u28ff" for ch in text.plain.splitlines()[-2])  # obstacle drawn near the bottom
+    assert any(
+        "\u2800" < ch <= "\u28ff" for ch in text.plain.splitlines()[-2]
+    )  # obstacle drawn near the bottom

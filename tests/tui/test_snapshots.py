@@ -21,4 +21,6 @@ def test_formation_flight_screen(snap_compare, in_formation: StationSnapshot) ->
 
 
 def test_help_screen(snap_compare, not_connected: StationSnapshot) -> None:
-    assert snap_compare(GroundStationApp(SnapshotView(not_connected)), press=["question_mark"], terminal_size=SIZE)
+    assert snap_compare(
+        GroundStationApp(SnapshotView(not_connected)), press=["question_mark"], terminal_size=SIZE
+    )

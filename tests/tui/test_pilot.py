@@ -1,0 +1,129 @@
+"""The operator's keys fly real vehicles: the TUI over the real Station and MAVSDK client, against sim_stub.
+
+Every outcome is judged on the emulator's ground truth (or, for the link, on what the operator sees).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from groundstation.core import make_formation
+from groundstation.mission.loader import parse_mission
+from groundstation.mission.schema import Mission
+from groundstation.station import Station
+from groundstation.tui import GroundStationApp
+from groundstation.tui.engine import EngineThread
+from groundstation.tui.fleet import FleetTable
+from sim_stub.api import Swarm
+from sim_stub.ports import free_port_blocks
+from sim_stub.truth import VehicleTruth
+
+ALTITUDE_M = 4.0
+SPACING_M = 6.0
+ROLES = ("leader", "leader", "leader", "follower")
+MISSION = """
+name: tui pilot
+altitude_m: {altitude}
+spacing_m: {spacing}
+fleet:
+{fleet}
+limits: {{transition_s: 3}}
+steps: [takeoff, {{formation: square}}, {{hold: 5}}, land]
+"""
+
+
+def _mission(gcs_ports: list[int]) -> Mission:
+    fleet = "\n".join(
+        f"  - {{system_id: {i + 1}, connection: 'udpin://127.0.0.1:{port}', role: {ROLES[i]}}}"
+        for i, port in enumerate(gcs_ports)
+    )
+    return parse_mission(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet))
+
+
+@pytest.fixture
+def swarm() -> Iterator[Swarm]:
+    gcs_base, vehicle_base = free_port_blocks(4)
+    # Parked on the square's slots (so forming up needs no crossing); no preflight auto-disarm meanwhile.
+    half = SPACING_M / 2
+    with Swarm(
+        count=4,
+        gcs_base_port=gcs_base,
+        vehicle_base_port=vehicle_base,
+        layout_ne_m=[(half, -half), (half, half), (-half, -half), (-half, half)],
+        params={"COM_DISARM_PRFLT": 120.0},
+    ) as s:
+        yield s
+
+
+async def _until(predicate: Callable[[], bool], timeout_s: float, what: str, station: EngineThread) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            events = "\n".join(e.text for e in station.snapshot().events[-8:])
+            raise AssertionError(f"not within {timeout_s:g} s: {what}; last events:\n{events}")
+        await asyncio.sleep(0.1)
+
+
+def _distances(points: np.ndarray) -> np.ndarray:
+    """Sorted pairwise distances, (n (n - 1) / 2,)."""
+    return np.sort([np.linalg.norm(a - b) for a, b in itertools.combinations(points, 2)])
+
+
+def _in_shape(truth: list[VehicleTruth], shape: str, tolerance_m: float = 1.0) -> bool:
+    """The vehicles' horizontal positions form ``shape`` (any place and heading) within ``tolerance_m``."""
+    nominal = make_formation(shape, len(truth), SPACING_M, leaders=(0, 1, 2)).nominal
+    actual = np.array([t.pos_ned_m[:2] for t in sorted(truth, key=lambda t: t.system_id)])
+    return bool(np.max(np.abs(_distances(actual) - _distances(nominal))) < tolerance_m)
+
+
+async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_key(swarm: Swarm) -> None:
+    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+        app = GroundStationApp(station)
+
+        async def until(what: str, predicate: Callable[[list[VehicleTruth]], bool], timeout_s: float) -> None:
+            await _until(lambda: predicate(swarm.truth()), timeout_s, what, station)
+
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("c")
+            await _until(lambda: station.check("arm") is None, 30, "connected and armable", station)
+            await pilot.press("a")
+            await until("all armed", lambda truth: all(t.armed for t in truth), 15)
+            await pilot.press("t")
+            await until(
+                "all at altitude", lambda truth: min(t.altitude_m for t in truth) > ALTITUDE_M - 0.7, 45
+            )
+            await _until(lambda: station.check("formation_start") is None, 10, "formation possible", station)
+            await pilot.press("f")
+            await until("all in OFFBOARD", lambda truth: all(t.mode == "OFFBOARD" for t in truth), 15)
+            await until("fleet in a square", lambda truth: _in_shape(truth, "square"), 60)
+            await pilot.press("2")
+            await until("fleet in a triangle", lambda truth: _in_shape(truth, "triangle"), 60)
+
+            await pilot.press("down", "down", "down")  # select vehicle 4
+            await pilot.press("K")
+            await asyncio.sleep(1.5)
+            v4 = swarm.vehicle(4)
+            assert v4.armed and not v4.landed, "the kill key alone must not stop the motors"
+            await pilot.press("y")
+            await until("vehicle 4 killed", lambda truth: not truth[3].armed, 10)
+            assert all(t.armed for t in swarm.truth()[:3])
+
+
+async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm) -> None:
+    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+        app = GroundStationApp(station)
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("c")
+            await _until(lambda: station.check("arm") is None, 30, "connected", station)
+            table = app.query_one(FleetTable)
+            assert str(table.get_cell("3", "link")).startswith("ok")
+            swarm.inject(3, "link_down")
+            row3_lost = lambda: str(table.get_cell("3", "link")).startswith("lost")
+            await _until(row3_lost, 15, "row 3 lost", station)
+            assert str(table.get_cell("2", "link")).startswith("ok")
