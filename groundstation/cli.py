@@ -65,3 +65,17 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
         loaded = load_mission(mission)
         summary = simulate_to_files(loaded, out_dir or Path("out") / loaded.name, rotation=not no_rotation)
     click.echo(json.dumps(summary) if as_json else format_summary(summary))
+
+
+@main.command()
+@click.argument("mission", type=click.Path(dir_okay=False, path_type=Path), default="missions/demo.yaml")
+@click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the flight log (JSON lines) here.")
+def tui(mission: Path, sim: bool, log_path: Path | None) -> None:
+    """Operator TUI over the same engine as fly (MISSION defaults to missions/demo.yaml); ? shows the keys."""
+    from groundstation.mission.loader import load_mission
+    from groundstation.tui.run import run_tui
+
+    with user_errors():
+        run_tui(load_mission(mission), sim=sim, log_path=log_path)
