@@ -246,9 +246,11 @@ class FleetLink:
     ) -> VehicleTelemetry:
         cache = self._vehicle(system_id).cache
         was_connected = cache.connected  # a drop ends the wait at once; a vehicle already lost may come back
-        await cache.wait_for(
-            lambda: (was_connected and not cache.connected) or predicate(cache.snapshot()), timeout_s
-        )
+
+        def dropped() -> bool:  # heartbeats AND positions stopped: a few heartbeats lost to packet loss are no drop
+            return was_connected and not cache.connected and cache.snapshot().link_age_s(self._clock()) > 1.0
+
+        await cache.wait_for(lambda: dropped() or predicate(cache.snapshot()), timeout_s)
         snapshot = cache.snapshot()
         if predicate(snapshot):
             return snapshot
