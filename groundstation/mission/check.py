@@ -16,7 +16,7 @@ import numpy as np
 from groundstation.core import inside_geofence
 from groundstation.errors import FormationError, MissionError
 from groundstation.link.urls import parse_connection
-from groundstation.mission.convert import geofence, obstacles_ne
+from groundstation.mission.convert import control_params, geofence, obstacles_ne
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import FormationStep, GotoStep, Mission, TakeoffStep
 
@@ -37,6 +37,10 @@ def check_mission(mission: Mission) -> list[Issue]:
     issues = [*_fleet(mission), *_limits(mission), *_steps(mission), *_obstacles_placed(mission)]
     if issues:
         return issues
+    try:
+        control_params(mission)
+    except FormationError as exc:
+        return [Issue(("gains",), str(exc), "gains and limits the control core accepts")]
     try:
         reference = Reference.from_mission(mission)
     except FormationError as exc:
@@ -85,6 +89,9 @@ def _limits(mission: Mission) -> Iterator[Issue]:
     if limits.min_speed_mps >= limits.max_speed_mps:
         yield Issue(("limits", "min_speed_mps"), f"{limits.min_speed_mps:g} m/s is not below max_speed_mps",
                     "min_speed_mps < max_speed_mps")
+    if limits.separation_influence_m is not None and limits.separation_influence_m <= limits.min_separation_m:
+        yield Issue(("limits", "separation_influence_m"), f"{limits.separation_influence_m:g} m is not beyond "
+                    f"min_separation_m ({limits.min_separation_m:g} m)", "separation_influence_m > min_separation_m")
     yield from _altitude(("altitude_m",), mission.altitude_m, mission)
 
 
