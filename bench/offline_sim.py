@@ -1,9 +1,9 @@
 """Offline simulation cost: the paper run (missions/paper-6uav.yaml, ~444 s at dt = 0.01 s) and the reference.
 
 Usage: python bench/offline_sim.py [--json] [--repeats N] [--mission PATH]
-Prints the median wall time of the integration loop (target: well under 1.5 s for the paper run), of sampling
-the reference for every step, of one ``Reference.at`` call (what the live loop pays per tick), and the run's
-metrics.
+Prints the median CPU time of the integration loop (target: well under 1.5 s for the paper run), and the median
+wall time of sampling the reference for every step and of one ``Reference.at`` call (what the live loop pays per
+tick), and the run's metrics.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(figures))
         return
-    print(f"{figures['mission']}: {figures['steps']} steps, integration loop {figures['loop_s']:.2f} s (median of "
+    print(f"{figures['mission']}: {figures['steps']} steps, integration loop {figures['loop_s']:.2f} s CPU (median of "
           f"{args.repeats}), reference for every step {figures['reference_sample_s'] * 1e3:.0f} ms, "
           f"Reference.at {figures['reference_at_us']:.0f} us")
     for key, value in figures["metrics"].items():

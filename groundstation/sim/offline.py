@@ -27,7 +27,7 @@ class SimulationMetrics:
 
     duration_s: float  # simulated time
     steps: int  # integration steps
-    compute_s: float  # wall time of the integration loop
+    compute_s: float  # CPU time of the integration loop (process time: what other processes take is not counted)
     min_separation_m: float  # smallest distance between two vehicles over the run
     min_obstacle_distance_m: list[float]  # per obstacle: smallest vehicle distance to its centre (axis)
     collisions: int  # (vehicle, obstacle) pairs that ever came inside the collision radius
@@ -66,9 +66,9 @@ def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
     pos = np.zeros_like(ref.slots_ne_m)
     vel = np.zeros_like(ref.slots_ne_m)
     pos[0] = np.asarray(start, dtype=float)
-    began = time.perf_counter()
+    began = time.process_time()
     _run(pos, vel, ref.slots_ne_m, ref.slots_vel_ne_mps, ref.formation_index, reference, obstacles, params, dt)
-    compute_s = time.perf_counter() - began
+    compute_s = time.process_time() - began
     leaders = np.array([v.role is Role.LEADER for v in mission.fleet])
     metrics = _metrics(t, pos, vel, ref.slots_ne_m, leaders, obstacles, settings.target_tolerance_m, compute_s)
     return SimulationResult(t, pos, vel, ref.slots_ne_m, tuple(v.system_id for v in mission.fleet), leaders,
