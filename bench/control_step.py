@@ -1,4 +1,4 @@
-"""Median time of one control step (control_accel + integrate) per swarm size and obstacle count.
+"""Median CPU time of one control step (control_accel + integrate) per swarm size and obstacle count.
 
 Usage: python bench/control_step.py [--json] [--repeats N]
 Targets on a 2-core machine: < 25 us at n = 4 and < 400 us at n = 256 with 30 obstacles; the paper scenario
@@ -24,7 +24,7 @@ def _formation(n: int):
 
 
 def bench_case(n: int, m: int, repeats: int) -> float:
-    """Median seconds of one step for ``n`` vehicles among ``m`` obstacles (some vehicles inside their bands)."""
+    """Median CPU seconds of one step for ``n`` vehicles among ``m`` obstacles (some vehicles inside their bands)."""
     rng = np.random.default_rng(n * 100 + m)
     f = _formation(n)
     params = ControlParams.paper()
@@ -34,16 +34,16 @@ def bench_case(n: int, m: int, repeats: int) -> float:
     vel = rng.normal(scale=10.0, size=(n, 2))
     span = np.ptp(slots, axis=0).max() + 500.0
     obstacles = Obstacles(rng.uniform(-span / 2, span / 2, (m, 2)), np.full(m, 100.0), np.full(m, 300.0))
-    leaders = f.leader_mask
     dt = 0.01
-    times = np.empty(repeats)
-    for k in range(repeats):
-        t0 = time.perf_counter()
-        acc = control_accel(pos, vel, slots, slot_vel, f, obstacles, params)
-        new_pos, new_vel = integrate(pos, vel, acc, dt, params, leaders)
-        times[k] = time.perf_counter() - t0
-    del new_pos, new_vel
-    return float(np.median(times))
+    batch = 20
+    samples = np.empty(max(repeats // batch, 5))
+    for k in range(samples.size):
+        t0 = time.thread_time()  # CPU time of this thread: other processes on the machine do not count
+        for _ in range(batch):
+            acc = control_accel(pos, vel, slots, slot_vel, f, obstacles, params)
+            integrate(pos, vel, acc, dt, params, f)
+        samples[k] = (time.thread_time() - t0) / batch
+    return float(np.median(samples))
 
 
 def main() -> None:

@@ -62,8 +62,7 @@ class Obstacles:
         for name, value in (("centers_ne_m", c), ("collision_radius_m", rc), ("influence_radius_m", ri),
                             ("band_m", ri - rc),  # (m,) influence - collision radius
                             ("centers_c", as_complex(c)),  # (m,) centres as north + 1j * east
-                            ("min_gap_m", S_MIN * (ri - rc)),  # (m,) smallest distance beyond the collision radius
-                            ("ones", np.ones(rc.size))):  # (m,) for row sums by matrix product
+                            ("min_gap_m", S_MIN * (ri - rc))):  # (m,) smallest distance beyond the collision radius
             object.__setattr__(self, name, value)
 
     @classmethod
@@ -92,16 +91,22 @@ class Obstacles:
 
 
 def as_complex(vec_ne: np.ndarray) -> np.ndarray:
-    """(n,) complex north + 1j * east of ``vec_ne`` (n, 2) float; a view when it is C-contiguous float64."""
+    """(n,) complex north + 1j * east of ``vec_ne`` (n, 2); a view of a contiguous float64 array (no copy)."""
+    if type(vec_ne) is np.ndarray and vec_ne.dtype == np.float64:
+        try:
+            return vec_ne.view(np.complex128)[:, 0]
+        except ValueError:  # not contiguous in its last axis
+            pass
     a = np.asarray(vec_ne, dtype=np.float64)
-    if a.flags.c_contiguous and a.ndim == 2 and a.shape[1] == 2:
-        return a.view(np.complex128)[:, 0]
     return a[..., 0] + 1j * a[..., 1]
 
 
 def as_ne(z: np.ndarray) -> np.ndarray:
     """(n, 2) float (north, east) of complex ``z`` (n,)."""
-    return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
+    try:
+        return z.view(np.float64).reshape(-1, 2)
+    except ValueError:
+        return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
 
 
 def band_weights(dist: np.ndarray, collision_m: np.ndarray | float, band_m: np.ndarray | float,
@@ -127,17 +132,35 @@ def obstacle_weights_c(z: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray,
     return d, dist, band_weights(dist, obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m)
 
 
+def obstacle_sum_c(z: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+    """(n,) complex ``sum_m d_m w_m`` (the total repulsion divided by beta1) for positions ``z`` (n,) complex.
+
+    Large problems evaluate only the vehicle-obstacle pairs inside the influence radius."""
+    n, m = z.shape[0], len(obstacles)
+    if n * m <= 256:
+        d, _, w = obstacle_weights_c(z, obstacles)
+        return np.add.reduce(d * w, axis=1)
+    d = z[:, None] - obstacles.centers_c
+    ii, jj = np.nonzero(np.abs(d) < obstacles.influence_radius_m)
+    if ii.size == 0:
+        return np.zeros(n, dtype=complex)
+    d = d[ii, jj]
+    dist = np.maximum(np.abs(d), 1e-12)
+    f = d * band_weights(dist, obstacles.collision_radius_m[jj], obstacles.band_m[jj], obstacles.min_gap_m[jj])
+    return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
+
+
 def rotation_c(forces: np.ndarray, to_target: np.ndarray, zeta1: float, rule: str) -> np.ndarray:
     """(n,) complex rotational force from per-obstacle repulsions ``forces`` (n, m) (already masked to the eta1
     range) and target directions ``to_target`` (n,) complex."""
     if rule == "clockwise":
-        return (1j * zeta1) * forces.sum(axis=1)
+        return (1j * zeta1) * np.add.reduce(forces, axis=1)
     if rule == "counterclockwise":
-        return (-1j * zeta1) * forces.sum(axis=1)
+        return (-1j * zeta1) * np.add.reduce(forces, axis=1)
     if rule == "paper":
         tangent = 1j * forces
         side = np.where((tangent * np.conj(to_target)[:, None]).real >= 0, zeta1, -zeta1)
-        return (side * tangent).sum(axis=1)
+        return np.add.reduce(side * tangent, axis=1)
     raise FormationError(f"unknown rotation rule {rule!r} (expected one of {', '.join(ROTATION_RULES)})")
 
 
@@ -152,7 +175,7 @@ def repulsion_potential(pos_ne_m: np.ndarray, obstacles: Obstacles, beta1: float
 def repulsion(pos_ne_m: np.ndarray, obstacles: Obstacles, beta1: float) -> np.ndarray:
     """(n, 2) total repulsive force per unit mass (m/s^2), the negative gradient of ``repulsion_potential``."""
     forces, _ = obstacle_forces_c(as_complex(pos_ne_m), obstacles, beta1)
-    return as_ne(forces.sum(axis=1))
+    return as_ne(np.add.reduce(forces, axis=1))
 
 
 def rotational_force(
@@ -193,21 +216,22 @@ def separation_force_c(z: np.ndarray, pos_ne_m: np.ndarray, min_m: float, influe
     """(n,) complex vehicle-vehicle repulsion for positions ``z`` (n,) complex / ``pos_ne_m`` (n, 2), or None when
     no pair is closer than ``influence_m`` (the common case). Dense pairs up to 64 vehicles, a k-d tree beyond."""
     n = z.shape[0]
-    min_gap = S_MIN * (influence_m - min_m)
-    if n <= 64:
-        d = z[:, None] - z
-        dist = np.abs(d) + _diagonal_inf(n)
-        if n < 2 or dist.min() >= influence_m:
-            return None
-        return (d * band_weights(dist, min_m, influence_m - min_m, min_gap)) @ np.full(n, gain)
-    pairs = scipy.spatial.cKDTree(pos_ne_m).query_pairs(influence_m, output_type="ndarray")
-    if pairs.shape[0] == 0:
+    if n < 2:
         return None
-    ii, jj = pairs[:, 0], pairs[:, 1]
+    if n <= 64:
+        dist = np.abs(z[:, None] - z) + _diagonal_inf(n)
+        if np.minimum.reduce(dist, axis=None) >= influence_m:
+            return None
+        ii, jj = np.nonzero(dist < influence_m)  # ordered pairs: both (i, j) and (j, i)
+    else:
+        pairs = scipy.spatial.cKDTree(pos_ne_m).query_pairs(influence_m, output_type="ndarray")
+        if pairs.shape[0] == 0:
+            return None
+        ii, jj = np.concatenate((pairs[:, 0], pairs[:, 1])), np.concatenate((pairs[:, 1], pairs[:, 0]))
     d = z[ii] - z[jj]
-    f = gain * d * band_weights(np.maximum(np.abs(d), 1e-12), min_m, influence_m - min_m, min_gap)
-    return np.bincount(ii, f.real, n) - np.bincount(jj, f.real, n) + 1j * (
-        np.bincount(ii, f.imag, n) - np.bincount(jj, f.imag, n))
+    w = band_weights(np.maximum(np.abs(d), 1e-12), min_m, influence_m - min_m, S_MIN * (influence_m - min_m))
+    f = gain * d * w
+    return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
 
 
 def separation_force(pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float) -> np.ndarray:

@@ -30,6 +30,7 @@ from groundstation.core.apf import (
     Obstacles,
     as_complex,
     as_ne,
+    obstacle_sum_c,
     obstacle_weights_c,
     rotation_c,
     separation_force_c,
@@ -99,16 +100,48 @@ class _Plan:
     """What one (formation, params) pair needs per step, computed once."""
 
     gains: np.ndarray  # (n, 2n) -[Gp Gv] / mass: tracking accel = gains @ [x_hat; v_hat]
-    v_min_mps: np.ndarray  # (n,) speed limits (leaders: 0 .. leader_speed_mps)
+    v_min_mps: np.ndarray | None  # (n,) speed limits (leaders: 0 .. leader_speed_mps); None: no lower limit
     v_max_mps: np.ndarray  # (n,)
     inv_mass: float
     # beta1 (1 + 1j zeta1) / mass for clockwise (-1j for counterclockwise) when the rotation is active wherever the
     # repulsion is (eta1 >= 1): turns the summed offsets * weights into repulsion + rotation; None otherwise
     obstacle_gain: complex | None
+    # Large complete graphs: Omega = c (I - W W^T) with W (n, 3) an orthonormal basis of [r 1], so the formation
+    # term costs O(n) instead of a dense (n, 2n) product: (W, row gains on x_hat, on v_hat, follower c / mass).
+    low_rank: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+def _low_rank(formation: Formation, params: ControlParams) -> tuple | None:
+    """The low-rank factors of ``_Plan.low_rank``, or None when the stress is not c (I - W W^T) (or n is small)."""
+    n = formation.n
+    if n <= 32 or len(formation.edges) != n * (n - 1) // 2:
+        return None
+    w = np.linalg.qr(np.hstack([formation.nominal, np.ones((n, 1))]))[0]
+    c = np.trace(formation.stress) / (n - 3)
+    if not np.allclose(formation.stress, c * (np.eye(n) - w @ w.T), atol=1e-12):
+        return None
+    lead = formation.leader_mask
+    g_p = np.where(lead, params.leader_kp, params.kp * c) / params.mass_kg
+    g_v = np.where(lead, params.leader_kv, params.kv * c) / params.mass_kg
+    return w, g_p, g_v, np.where(lead, 0.0, c / params.mass_kg)
+
+
+_last_plan: tuple = (None, None, None)  # (formation, params, plan) of the latest call: identity check, no hashing
+
+
+def _plan(formation: Formation, params: ControlParams) -> _Plan:
+    """The cached ``_Plan`` of a (formation, params) pair (the last one is found without hashing)."""
+    global _last_plan
+    last = _last_plan  # one read: safe if several threads step different formations
+    if last[0] is formation and last[1] is params:
+        return last[2]
+    plan = _build_plan(formation, params)
+    _last_plan = (formation, params, plan)
+    return plan
 
 
 @lru_cache(maxsize=64)
-def _plan(formation: Formation, params: ControlParams) -> _Plan:
+def _build_plan(formation: Formation, params: ControlParams) -> _Plan:
     lead = formation.leader_mask[:, None]
     eye = np.eye(formation.n)
     g_p = np.where(lead, params.leader_kp * eye, params.kp * formation.stress)
@@ -117,14 +150,19 @@ def _plan(formation: Formation, params: ControlParams) -> _Plan:
     sense = {"clockwise": 1j, "counterclockwise": -1j}.get(params.rotation_rule)
     fixed = sense is not None and params.eta1 >= 1.0
     gain = params.beta1 * (1.0 + sense * params.zeta1) / params.mass_kg if fixed else None
-    return _Plan(np.hstack([g_p, g_v]) / -params.mass_kg, v_min, v_max, 1.0 / params.mass_kg, gain)
+    return _Plan(np.hstack([g_p, g_v]) / -params.mass_kg, v_min, v_max, 1.0 / params.mass_kg, gain,
+                 _low_rank(formation, params))
 
 
-def _speed_limits(leader_mask: np.ndarray | None, params: ControlParams) -> tuple[np.ndarray, np.ndarray]:
+def _speed_limits(leader_mask: np.ndarray | None, params: ControlParams) -> tuple[np.ndarray | None, np.ndarray]:
+    """(v_min (n,) or None when there is no lower limit, v_max (n,)) for the leaders in ``leader_mask``."""
     if leader_mask is None:
-        return np.float64(params.v_min_mps), np.float64(params.v_max_mps)
+        return (params.v_min_mps or None), np.float64(params.v_max_mps)
     lead = np.asarray(leader_mask, dtype=bool)
-    return (np.where(lead, 0.0, params.v_min_mps), np.where(lead, params.leader_speed_mps, params.v_max_mps))
+    v_max = np.where(lead, params.leader_speed_mps, params.v_max_mps)
+    if params.v_min_mps == 0 or lead.all():
+        return None, v_max
+    return np.where(lead, 0.0, params.v_min_mps), v_max
 
 
 def control_accel(
@@ -145,19 +183,26 @@ def control_accel(
         raise FormationError(f"formation has {formation.n} slots but {pos_ne_m.shape[0]} vehicles were given")
     plan = _plan(formation, params)
     a_max = params.a_max_mps2
-    errors = np.concatenate((pos_ne_m, vel_ne_mps)) - np.concatenate((slot_pos_ne_m, slot_vel_ne_mps))
-    accel = as_complex(plan.gains @ errors)  # (n,) complex formation term
+    if plan.low_rank is None:
+        n2 = 2 * formation.n
+        states = np.concatenate((pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps))
+        accel = as_complex(plan.gains @ (states[:n2] - states[n2:]))  # (n,) complex formation term
+    else:
+        w, g_p, g_v, follower_c = plan.low_rank
+        e_p = as_complex(pos_ne_m) - as_complex(slot_pos_ne_m)
+        e_v = as_complex(vel_ne_mps) - as_complex(slot_vel_ne_mps)
+        accel = follower_c * (w @ (w.T @ (params.kp * e_p + params.kv * e_v))) - (g_p * e_p + g_v * e_v)
     accel = accel * (a_max / np.maximum(np.abs(accel), a_max))  # limited before the safety terms are added
     z = as_complex(pos_ne_m)
     extra = None
     if len(obstacles):
-        d, dist, w = obstacle_weights_c(z, obstacles)
         if plan.obstacle_gain is not None:  # fixed-sense rotation active wherever the repulsion is: one multiply
-            extra = ((d * w) @ obstacles.ones) * plan.obstacle_gain
+            extra = obstacle_sum_c(z, obstacles) * plan.obstacle_gain
         else:
+            d, dist, w = obstacle_weights_c(z, obstacles)
             forces = params.beta1 * d * w
             rot_forces = forces * (dist <= params.eta1 * obstacles.influence_radius_m)
-            extra = (forces @ obstacles.ones + rotation_c(rot_forces, as_complex(slot_pos_ne_m) - z, params.zeta1,
+            extra = (np.add.reduce(forces, axis=1) + rotation_c(rot_forces, as_complex(slot_pos_ne_m) - z, params.zeta1,
                                                           params.rotation_rule)) * plan.inv_mass
     if params.separation_enabled:
         sep = separation_force_c(z, pos_ne_m, params.separation_min_m, params.separation_influence_m,
@@ -181,8 +226,11 @@ def clamp_speed(vel_ne_mps: np.ndarray, v_min_mps: float | np.ndarray, v_max_mps
     return as_ne(_clamp_speed_c(as_complex(vel_ne_mps), v_min_mps, v_max_mps))
 
 
-def _clamp_speed_c(v: np.ndarray, v_min: float | np.ndarray, v_max: float | np.ndarray) -> np.ndarray:
+def _clamp_speed_c(v: np.ndarray, v_min: float | np.ndarray | None, v_max: float | np.ndarray) -> np.ndarray:
+    """Complex velocities (n,) with speeds clamped to [v_min, v_max]; ``v_min`` None means no lower limit."""
     speed = np.abs(v)
+    if v_min is None:
+        return v * (v_max / np.maximum(speed, v_max))
     return v * (np.minimum(np.maximum(speed, v_min), v_max) / np.maximum(speed, 1e-300))
 
 

@@ -43,7 +43,13 @@ def _reference_accel(pos, vel, slots, slot_vel, formation, obstacles, p):
                 unit = d_vec / d
                 extra += mag * unit
                 if d <= p.eta1 * ri:
-                    extra += p.zeta1 * mag * np.array([-unit[1], unit[0]])  # clockwise
+                    tangent = np.array([-unit[1], unit[0]])  # clockwise
+                    to_target = slots[i] - pos[i]
+                    if p.rotation_rule == "counterclockwise" or (
+                        p.rotation_rule == "paper" and tangent @ to_target < 0
+                    ):
+                        tangent = -tangent
+                    extra += p.zeta1 * mag * tangent
         for j in range(n):
             d_vec = pos[i] - pos[j]
             d = np.linalg.norm(d_vec)
@@ -57,14 +63,20 @@ def _reference_accel(pos, vel, slots, slot_vel, formation, obstacles, p):
     return out
 
 
-def test_vectorised_step_equals_plain_loop():
-    rng = np.random.default_rng(7)
-    f = make_formation("triangle", 6, 5.0)
-    obstacles = Obstacles(rng.uniform(-10, 10, (4, 2)), np.full(4, 1.0), np.full(4, 6.0))
-    params = ControlParams(a_max_mps2=40.0, mass_kg=1.7)
-    for _ in range(20):
-        pos, vel = rng.uniform(-12, 12, (6, 2)), rng.normal(size=(6, 2))
-        slots, slot_vel = slot_positions_ne(f, rng.normal(size=2), rng.uniform(0, 6)), rng.normal(size=(6, 2))
+@pytest.mark.parametrize(
+    ("shape", "n", "m", "rule"),
+    [("triangle", 6, 4, "clockwise"), ("triangle", 6, 4, "paper"), ("square", 16, 20, "clockwise"),
+     ("square", 81, 3, "counterclockwise")],  # dense, per-obstacle, sparse obstacle pairs, low-rank + k-d tree
+)
+def test_vectorised_step_equals_plain_loop(shape, n, m, rule):
+    rng = np.random.default_rng(n + m)
+    f = make_formation(shape, n, 5.0)
+    obstacles = Obstacles(rng.uniform(-10, 10, (m, 2)), np.full(m, 1.0), np.full(m, 6.0))
+    params = ControlParams(a_max_mps2=40.0, mass_kg=1.7, rotation_rule=rule, eta1=0.8 if rule == "paper" else 1.0)
+    span = 12 if n < 20 else 25
+    for _ in range(20 if n < 20 else 3):
+        pos, vel = rng.uniform(-span, span, (n, 2)), rng.normal(size=(n, 2))
+        slots, slot_vel = slot_positions_ne(f, rng.normal(size=2), rng.uniform(0, 6)), rng.normal(size=(n, 2))
         got = control_accel(pos, vel, slots, slot_vel, f, obstacles, params)
         want = _reference_accel(pos, vel, slots, slot_vel, f, obstacles, params)
         assert np.allclose(got, want, rtol=1e-9, atol=1e-9)
