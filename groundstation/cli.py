@@ -68,6 +68,41 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
 
 
 @main.command()
+@MISSION
+@click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object (the summary) on stdout.")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the flight log (JSON lines) here.")
+@click.option("--gcs-base-port", type=click.IntRange(1, 65535), default=None,
+              help="Listen for vehicle i on udpin://127.0.0.1:(P + i) instead of the mission's connections.")
+@click.option("--sim-truth-log", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="With --sim: the emulator's ground-truth log (CSV, or JSON lines for .jsonl).")
+def fly(mission: Path, sim: bool, as_json: bool, log_path: Path | None, gcs_base_port: int | None,
+        sim_truth_log: Path | None) -> None:
+    """Fly a mission headless: progress on stderr, a summary at the end; exit 0 only when every step was done."""
+    from groundstation.headless import run_fly
+    from groundstation.mission.loader import load_mission
+
+    with user_errors():
+        code = run_fly(load_mission(mission), sim=sim, json_out=as_json, log_path=log_path,
+                       gcs_base_port=gcs_base_port, sim_truth_log=sim_truth_log)
+    sys.exit(code)
+
+
+@main.command()
+@click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Directory for the PNGs [default: next to the log, <log name>-plots].")
+def plot(log: Path, out_dir: Path | None) -> None:
+    """Draw a flight log: trajectories with obstacles and geofence, separation over time, speeds (PNG)."""
+    from groundstation.logplot import plot_flight_log
+
+    with user_errors():
+        for path in plot_flight_log(log, out_dir or log.with_name(f"{log.stem}-plots")):
+            click.echo(str(path))
+
+
+@main.command()
 @click.argument("mission", type=click.Path(dir_okay=False, path_type=Path), default="missions/demo.yaml")
 @click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,

@@ -2,8 +2,8 @@
 
 Rules (each decision becomes one :class:`FailsafeAction`, which the station turns into an Event and commands):
 
-- telemetry older than ``limits.stale_after_s`` marks a vehicle STALE, older than ``lost_after_s`` (or no
-  heartbeat) LOST. In formation, a follower going stale is dropped (the others go on) and is commanded to hold
+- position telemetry older than ``limits.stale_after_s`` marks a vehicle STALE (LOST if its heartbeats stopped
+  too), older than ``lost_after_s`` LOST. In formation, a follower going stale is dropped (the others go on) and is commanded to hold
   when it comes back; a leader going stale makes everyone hold.
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
@@ -72,9 +72,11 @@ class FailsafeMonitor:
         if telemetry is None or not np.isfinite(telemetry.position_time_s):
             return LinkStatus.NOT_CONNECTED
         age = telemetry.link_age_s(now_s)
-        if not telemetry.connected or age > self._limits.lost_after_s:
+        if age > self._limits.lost_after_s:
             return LinkStatus.LOST
-        return LinkStatus.STALE if age > self._limits.stale_after_s else LinkStatus.OK
+        if age > self._limits.stale_after_s:  # positions stopped; no heartbeat either means lost
+            return LinkStatus.STALE if telemetry.connected else LinkStatus.LOST
+        return LinkStatus.OK  # positions flowing: a few lost heartbeats (MAVSDK's 3 s timeout) do not matter
 
     def update(
         self,

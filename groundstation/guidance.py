@@ -2,9 +2,11 @@
 
 Horizontal: the core's formation law (followers: stress consensus, leaders: slot tracking; everyone: APF,
 rotational force, separation) gives an acceleration; it is integrated into a **commanded** velocity state
-``v_cmd <- clamp(v_cmd + a dt)`` (eq. 14 on the command, not on the measured velocity: the vehicle's velocity loop
-lags ~0.25 s, and integrating on the measurement would scale every gain down by dt / lag). Vertical: a P-loop on
-down toward the mission altitude. Yaw: the formation heading.
+``v_cmd <- clamp(v_cmd + a dt)`` (eq. 14), and that state (not the measured velocity) is also the velocity the law
+damps. The vehicle's velocity loop tracks ``v_cmd`` with a lag (~0.25 s), and measured velocities arrive late
+(link latency): integrating or damping on the measurement would scale every gain down by dt / lag and put the
+whole loop delay inside the damping term. Positions are measured. Vertical: a P-loop on down toward the mission
+altitude. Yaw: the formation heading.
 
 Two references: the mission's (mission time advances only while the mission runs), or a manual one built through
 the same generator when the operator starts a formation or switches shape outside a mission.
@@ -145,13 +147,12 @@ class Guidance:
         s = self._sample = self._reference.at(self.time_s)
         known = active & np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_mps).all(axis=1)
         pos_ne = np.where(known[:, None], pos_ned_m[:, :2], s.slots_ne_m)
-        vel_ne = np.where(known[:, None], vel_ned_mps[:, :2], s.slots_vel_ne_mps)
         if self._vel_cmd_ne is None:
-            self._vel_cmd_ne = vel_ne.copy()
+            self._vel_cmd_ne = np.where(known[:, None], vel_ned_mps[:, :2], s.slots_vel_ne_mps)
+        vel_ne = np.where(known[:, None], self._vel_cmd_ne, s.slots_vel_ne_mps)  # the velocity state: see module doc
         accel = control_accel(pos_ne, vel_ne, s.slots_ne_m, s.slots_vel_ne_mps, s.formation, self.obstacles_core,
                               self.params)  # fmt: skip
-        base = np.where(known[:, None], self._vel_cmd_ne, vel_ne)
-        cmd_ne = velocity_command(base, accel, dt_s, self.params, s.formation.leader_mask)
+        cmd_ne = velocity_command(vel_ne, accel, dt_s, self.params, s.formation.leader_mask)
         self._vel_cmd_ne = cmd_ne
         alt_err = -self.mission.altitude_m - np.nan_to_num(pos_ned_m[:, 2], nan=-self.mission.altitude_m)
         down = np.clip(ALTITUDE_GAIN_PER_S * alt_err, -MAX_CLIMB_MPS, MAX_CLIMB_MPS)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import random
+import select
 import signal
 import socket
 import subprocess
@@ -30,6 +31,8 @@ from groundstation.station import Station
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 SIM_READY_TIMEOUT_S = 30.0
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
+QUIET_CHECK_S = 1.2  # listen this long on the mission's ports before starting an emulator there
+PORT_RANGE = (20000, 32000)  # below Linux's ephemeral range
 
 
 def with_gcs_ports(mission: Mission, gcs_base_port: int) -> Mission:
@@ -39,18 +42,23 @@ def with_gcs_ports(mission: Mission, gcs_base_port: int) -> Mission:
     return mission.model_copy(update={"fleet": fleet})
 
 
-def _ports_free(ports: list[int]) -> bool:
-    socks = []
+def _ports_free(ports: list[int], *, quiet_s: float = 0.0) -> bool:
+    """True when every UDP port can be bound on 127.0.0.1 and (``quiet_s`` > 0) nobody sends to any of them
+    for that long: another emulator may already be sending to a port nobody listens on (MAVLink heartbeats: 1 Hz)."""
+    socks: list[socket.socket] = []
     try:
         for port in ports:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", port))
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(sock)
+            sock.bind(("127.0.0.1", port))
+        if quiet_s > 0:
+            readable, _, _ = select.select(socks, [], [], quiet_s)
+            return not readable
     except OSError:
         return False
     finally:
-        for s in socks:
-            s.close()
+        for sock in socks:
+            sock.close()
     return True
 
 
@@ -58,9 +66,9 @@ def free_udp_block(n: int, *, avoid: set[int] = frozenset()) -> int:  # type: ig
     """First port of ``n`` consecutive free UDP ports on 127.0.0.1 (none of them in ``avoid``)."""
     rng = random.Random()
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - n)
+        base = rng.randrange(PORT_RANGE[0], PORT_RANGE[1] - n)
         block = list(range(base, base + n))
-        if not avoid.intersection(block) and _ports_free(block):
+        if not avoid.intersection(block) and _ports_free(block, quiet_s=0.05):
             return base
     raise GroundStationError(f"no {n} consecutive free UDP ports found on 127.0.0.1")
 
@@ -194,7 +202,7 @@ def run_fly(
     else:
         n = len(mission.fleet)
         base = gcs_base_port or _mission_gcs_base(mission)
-        if base is None or not _ports_free(list(range(base, base + n))):
+        if base is None or not _ports_free(list(range(base, base + n)), quiet_s=QUIET_CHECK_S):
             base = free_udp_block(n)
             mission = with_gcs_ports(mission, base)
         vehicle_base = free_udp_block(n, avoid=set(range(base, base + n)))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle
+from matplotlib.patches import Circle, Polygon
 
 from groundstation.core import Obstacles
 
@@ -29,14 +29,19 @@ def save_plots(
     leader_mask: np.ndarray | None = None,
     obstacles: Obstacles | None = None,
     path_ne_m: np.ndarray | None = None,
+    geofence_ne_m: np.ndarray | None = None,
+    geofence_radius_m: float | None = None,
     title: str = "",
 ) -> list[Path]:
-    """Write trajectories.png, speeds.png, distances.png and separation.png into ``out_dir``; return their paths."""
+    """Write trajectories.png, speeds.png, distances.png and separation.png into ``out_dir``; return their paths.
+
+    ``geofence_ne_m`` (k, 2) polygon vertices or ``geofence_radius_m`` (circle around the origin) draw the fence."""
     out_dir.mkdir(parents=True, exist_ok=True)
     every = max(1, len(t_s) // _MAX_POINTS)
     t, pos, vel = t_s[::every], pos_ne_m[::every], vel_ne_mps[::every]
     drawings = {
-        "trajectories.png": lambda ax: _trajectories(ax, pos, labels, leader_mask, obstacles, path_ne_m),
+        "trajectories.png": lambda ax: _trajectories(ax, pos, labels, leader_mask, obstacles, path_ne_m,
+                                                           geofence_ne_m, geofence_radius_m),
         "speeds.png": lambda ax: _speeds(ax, t, vel, labels),
         "distances.png": lambda ax: _distances_to_first(ax, t, pos, labels),
         "separation.png": lambda ax: _min_separation(ax, t, pos),
@@ -55,8 +60,13 @@ def save_plots(
 
 
 def _trajectories(ax, pos: np.ndarray, labels: Sequence[str], leader_mask: np.ndarray | None,
-                  obstacles: Obstacles | None, path_ne_m: np.ndarray | None) -> None:
-    """Map of the tracks (east across, north up) with obstacles' collision and influence circles."""
+                  obstacles: Obstacles | None, path_ne_m: np.ndarray | None,
+                  geofence_ne_m: np.ndarray | None = None, geofence_radius_m: float | None = None) -> None:
+    """Map of the tracks (east across, north up) with obstacles' collision and influence circles and the fence."""
+    if geofence_ne_m is not None and len(geofence_ne_m):
+        ax.add_patch(Polygon(np.asarray(geofence_ne_m)[:, ::-1], closed=True, fill=False, color="black", label="geofence"))
+    if geofence_radius_m:
+        ax.add_patch(Circle((0.0, 0.0), geofence_radius_m, fill=False, color="black", label="geofence"))
     if obstacles is not None:
         for (north, east), rc, ri in zip(obstacles.centers_ne_m, obstacles.collision_radius_m,
                                          obstacles.influence_radius_m, strict=True):

@@ -50,6 +50,8 @@ EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
 WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
+NO_ANSWER_RETRIES = 2
+PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
 
 
 class Station:
@@ -242,19 +244,21 @@ class Station:
         self._formation_active = True
         self._watchdog.enabled = True
         try:
-            await asyncio.wait_for(self._wait_streaming(), timeout=2.0)
+            await asyncio.wait_for(self._wait_streaming(), timeout=2.0 + PRIME_S)
             await self._each("formation_start", None, self.link.start_offboard, checked=True,
                              done=f"flying in {self._guidance.formation_name} formation")  # fmt: skip
         except (CommandRefused, TimeoutError) as exc:
             await self._stop_streaming_into_hold("formation not started")
             if isinstance(exc, TimeoutError):
-                self._refuse("formation_start", None, "the control loop sent no setpoint within 2 s")
+                self._refuse("formation_start", None, "MAVSDK accepted no setpoint within 2 s")
             raise
 
     async def _wait_streaming(self) -> None:
-        """Until MAVSDK has accepted a formation setpoint for every vehicle (offboard needs one streaming)."""
+        """Until MAVSDK has accepted a formation setpoint for every vehicle, then PRIME_S more of streaming:
+        PX4 only switches to offboard with setpoints arriving (lost or delayed packets must not leave it none)."""
         while not all(self.link.setpoint_age_s(i) < 0.5 for i in self._ids):
             await asyncio.sleep(0.01)
+        await asyncio.sleep(PRIME_S)
 
     async def stop_formation(self) -> None:
         """Stop streaming setpoints; every vehicle goes to HOLD where it is."""
@@ -308,6 +312,7 @@ class Station:
         self._refuse_unless("mission_abort", None)
         await self._runner.cancel("aborted by operator")
         await self._stop_streaming_into_hold("mission aborted")
+        await self._hold_all(reason="mission aborted")
         self._emit("mission", "mission aborted: all vehicles in hold", level="warning")
 
     async def wait_mission(self) -> MissionResult:
@@ -343,7 +348,7 @@ class Station:
         if not checked:
             self._refuse_unless(command, system_id)
         ids = self._targets(system_id)
-        results = await self.link.for_all(action, ids)
+        results = await self.link.for_all(lambda sid: _retry_unanswered(action, sid), ids)
         failures = {i: e for i, e in results.items() if e is not None}
         for sid, exc in failures.items():
             reason = exc.reason if isinstance(exc, CommandRefused) else str(exc)
@@ -373,7 +378,8 @@ class Station:
         await self._each(command, system_id, action, checked=True)
 
     async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
-        ids = [i for i in self._ids if i != exclude and self._telemetry.get(i) and self._telemetry[i].in_air]
+        self._telemetry = self.link.all_telemetry()
+        ids = [i for i in self._ids if i != exclude and (t := self._telemetry[i]).in_air and t.flight_mode != "HOLD"]
         results = await self.link.for_all(self.link.hold, ids)
         bad = [i for i, e in results.items() if e is not None]
         self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else ""),
@@ -503,8 +509,17 @@ class Station:
     async def mission_takeoff(self, altitude_m: float | None) -> None:
         """Arm whoever is not armed, take off all (to ``altitude_m`` or the mission altitude)."""
         if any(not self._telemetry[i].armed for i in self._ids):
-            await self._each("arm", None, self._arm_if_needed, checked=True)
+            try:
+                await self._each("arm", None, self._arm_if_needed, checked=True)
+            except CommandRefused:  # nobody takes off alone: disarm whoever did arm, then report the refusal
+                await self.link.for_all(self._disarm_if_armed, self._ids)
+                raise
         await self.takeoff(None, altitude_m)
+
+    async def _disarm_if_armed(self, system_id: int) -> None:
+        tel = self.link.telemetry(system_id)
+        if tel.armed and not tel.in_air:
+            await self.link.disarm(system_id)
 
     async def _arm_if_needed(self, system_id: int) -> None:
         if not self.link.telemetry(system_id).armed:
@@ -592,6 +607,17 @@ class Station:
             setpoint_age_s=self.link.setpoint_age_s(sid) if sid in self._streaming else None,
             last_status_text=t.last_status_text,
         )  # fmt: skip
+
+
+async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id: int) -> None:
+    """``action(system_id)``, tried again when the vehicle never answered (lost packets; MAVSDK gave up after
+    its own 4 sends): every station command is idempotent. Refusals and other errors are not retried."""
+    for attempt in range(NO_ANSWER_RETRIES + 1):
+        try:
+            return await action(system_id)
+        except CommandRefused as exc:
+            if "TIMEOUT" not in exc.reason or attempt == NO_ANSWER_RETRIES:
+                raise
 
 
 def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | None:

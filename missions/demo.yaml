@@ -16,7 +16,7 @@ limits:
   max_speed_mps: 4
   max_accel_mps2: 3
   min_separation_m: 1.5
-  transition_s: 4
+  transition_s: 6
   separation_influence_m: 3
 obstacles:
   - {north_m: 12, east_m: 8, collision_radius_m: 1, influence_radius_m: 3}
@@ -29,5 +29,5 @@ steps:
   - formation: {shape: triangle, heading_deg: 90}
   - goto: {waypoints_ne_m: [[20, 2.5]], speed_mps: 2}
   - formation: {shape: line, heading_deg: 0}
-  - hold: 2
+  - hold: 4
   - land

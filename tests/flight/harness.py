@@ -1,0 +1,132 @@
+"""Flight-test harness: a real Station (real MAVSDK client) against an in-process sim_stub swarm on free
+loopback ports, with a recorder that samples the emulator's ground truth next to the station's snapshot."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.headless import with_gcs_ports
+from groundstation.mission.loader import load_mission
+from groundstation.mission.schema import Mission
+from groundstation.state import StationSnapshot
+from groundstation.station import Station
+from sim_stub import FaultSpec, Swarm, SwarmConfig, VehicleTruth, free_port_blocks
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+SAMPLE_S = 0.1
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One moment: the station's snapshot and the emulator's truth (fleet order), taken together."""
+
+    wall_s: float
+    snap: StationSnapshot
+    truth: list[VehicleTruth]
+
+    @property
+    def pos_ne_m(self) -> np.ndarray:
+        return np.array([t.pos_ned_m[:2] for t in self.truth])
+
+    @property
+    def flying(self) -> np.ndarray:
+        return np.array([not t.landed and t.altitude_m > 1.0 for t in self.truth])
+
+    def formation_error_m(self) -> float | None:
+        """Largest horizontal truth-to-slot distance while flying in formation (None otherwise)."""
+        if not self.snap.formation_active or len(self.snap.slots_ned_m) != len(self.truth):
+            return None
+        return float(np.linalg.norm(self.pos_ne_m - np.array(self.snap.slots_ned_m), axis=1).max())
+
+
+@dataclass
+class Flight:
+    """Station + swarm + recorder. Use ``async with Flight(mission) as f:``."""
+
+    mission: Mission
+    faults: list[FaultSpec] = field(default_factory=list)
+    log_path: Path | None = None
+    samples: list[Sample] = field(default_factory=list)
+
+    async def __aenter__(self) -> Flight:
+        n = len(self.mission.fleet)
+        gcs, veh = free_port_blocks(n)
+        layout = [tuple(p) for p in self.mission.sim.start_offsets_ne_m] if self.mission.sim.start_offsets_ne_m else None
+        self.swarm = Swarm(SwarmConfig(count=n, gcs_base_port=gcs, vehicle_base_port=veh, layout_ne_m=layout,
+                                       faults=list(self.faults)))
+        self.mission = with_gcs_ports(self.mission, gcs)
+        self.station = Station(self.mission, log_path=self.log_path)
+        try:
+            await self.station.__aenter__()
+            await self.station.connect()
+        except BaseException:
+            await self.station.__aexit__(None, None, None)
+            self.swarm.stop()
+            raise
+        self._recorder = asyncio.create_task(self._record())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self._recorder.cancel()
+        await asyncio.gather(self._recorder, return_exceptions=True)
+        try:
+            await self.station.__aexit__(*exc)
+        finally:
+            self.swarm.stop()
+
+    async def _record(self) -> None:
+        while True:
+            snap = self.station.snapshot()
+            truth = await asyncio.to_thread(self.swarm.truth)
+            self.samples.append(Sample(time.monotonic(), snap, truth))
+            await asyncio.sleep(SAMPLE_S)
+
+    def truth(self) -> list[VehicleTruth]:
+        return self.swarm.truth()
+
+    async def wait_step(self, text: str, timeout_s: float = 60.0) -> None:
+        """Until the mission's current step text contains ``text``."""
+        deadline = time.monotonic() + timeout_s
+        while text not in self.station.snapshot().mission_step:
+            assert time.monotonic() < deadline, f"step {text!r} not reached; at {self.station.snapshot().mission_step!r}"
+            await asyncio.sleep(0.05)
+
+    async def wait_truth(self, predicate, what: str, timeout_s: float = 10.0) -> list[VehicleTruth]:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            truth = self.truth()
+            if predicate(truth):
+                return truth
+            assert time.monotonic() < deadline, f"{what} not seen in {timeout_s} s; truth: {truth}"
+            await asyncio.sleep(0.05)
+
+    # -- judgments on truth ------------------------------------------------------------------------------
+
+    def min_pair_distance_m(self) -> float:
+        """Smallest horizontal distance between two flying vehicles over the recorded flight."""
+        best = np.inf
+        for s in self.samples:
+            pos = s.pos_ne_m[s.flying]
+            if len(pos) >= 2:
+                d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+                best = min(best, float(d[np.triu_indices(len(pos), 1)].min()))
+        return best
+
+    def min_obstacle_clearance_m(self) -> float:
+        """Smallest distance from a flying vehicle to an obstacle's collision radius (negative = inside)."""
+        best = np.inf
+        for s in self.samples:
+            for o in s.snap.obstacles:
+                d = np.linalg.norm(s.pos_ne_m[s.flying] - [o.north_m, o.east_m], axis=1) - o.collision_radius_m
+                if d.size:
+                    best = min(best, float(d.min()))
+        return best
+
+
+def mission(name: str) -> Mission:
+    return load_mission(MISSIONS / name)
