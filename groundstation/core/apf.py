@@ -45,7 +45,11 @@ S_MIN = 1e-3  # smallest normalised band distance used (inside the collision rad
 
 @dataclass(frozen=True, eq=False)
 class Obstacles:
-    """Vertical cylinders in the common frame: ``centers_ne_m`` (m, 2), radii (m,) in metres."""
+    """Vertical cylinders in the common frame: ``centers_ne_m`` (m, 2), radii (m,) in metres.
+
+    Derived on construction: ``band_m`` (m,) = influence - collision, ``centers_c`` (m,) complex centres,
+    ``min_gap_m`` (m,) = S_MIN * band_m.
+    """
 
     centers_ne_m: np.ndarray
     collision_radius_m: np.ndarray

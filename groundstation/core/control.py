@@ -15,6 +15,12 @@ Decisions where the paper is inconsistent or silent:
 - Eq. (13) ``a = F_all / m``; the acceleration is limited to ``a_max_mps2`` (keeping its direction), then eqs. (14)
   (semi-implicit Euler) with the speed clamp: followers to [v_min, v_max] (the paper's Table 4), leaders to
   [0, leader_speed_mps]. A zero velocity stays zero (no direction to clamp along).
+
+Speed: numpy's per-call overhead dominates for a few vehicles, so the step works on complex numbers
+(north + 1j east: one call per norm, turn or difference), caches per (formation, params) the gain matrix, speed
+limits and the obstacle gain ``beta1 (1 + 1j zeta1)`` (repulsion and fixed-sense rotation in one multiply), uses
+``Omega = c (I - W W^T)`` for large complete graphs (O(n) instead of O(n^2)) and evaluates only the vehicle-obstacle
+and vehicle-vehicle pairs inside their influence distance when there are many.
 """
 
 from __future__ import annotations

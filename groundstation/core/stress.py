@@ -57,14 +57,20 @@ def _max_min_eig(basis: np.ndarray) -> np.ndarray:
             options={"xatol": 1e-12},
         )
         c = np.array([np.cos(res.x), np.sin(res.x)])
-    else:
-        eye = np.eye(basis.shape[1])
-        c0 = np.tensordot(basis, eye, axes=([1, 2], [0, 1]))  # projection of the identity
-        if np.linalg.norm(c0) < _TOL:
-            c0 = np.ones(k)
-        res = scipy.optimize.minimize(lambda c: -lam_min(c), c0 / np.linalg.norm(c0), method="Nelder-Mead",
-                                      options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20000 * k})
-        c = res.x
+    else:  # concave objective on the unit ball: SLSQP with the eigenvector gradient, from the projected identity
+
+        def objective(c: np.ndarray) -> tuple[float, np.ndarray]:
+            values, vectors = np.linalg.eigh(np.tensordot(c, basis, axes=1))
+            x = vectors[:, 0]
+            return -values[0], -np.einsum("a,kab,b->k", x, basis, x)
+
+        c0 = np.tensordot(basis, np.eye(basis.shape[1]), axes=([1, 2], [0, 1]))  # projection of the identity
+        c0 = c0 / np.linalg.norm(c0) if np.linalg.norm(c0) > _TOL else np.ones(k) / np.sqrt(k)
+        res = scipy.optimize.minimize(
+            objective, c0, jac=True, method="SLSQP", options={"maxiter": 500, "ftol": 1e-12},
+            constraints=[{"type": "ineq", "fun": lambda c: 1.0 - c @ c, "jac": lambda c: -2.0 * c}],
+        )
+        c = res.x if np.linalg.norm(res.x) > _TOL and lam_min(res.x) >= lam_min(c0) else c0
     c = c / np.linalg.norm(c)
     return np.tensordot(c, basis, axes=1)
 

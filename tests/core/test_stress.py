@@ -84,3 +84,14 @@ def test_custom_graph_through_make_formation():
     assert np.abs(-f.stress - TABLE_1).max() < 1e-4
     with pytest.raises(FormationError, match="admits no"):
         make_formation("triangle", 6, 250.0, edges=[(0, 1), (1, 2), (2, 3), (3, 4), (4, 5)])
+
+
+def test_sparse_graph_on_a_larger_formation():
+    # 9-vehicle grid without four edges: a 17-dimensional stress family, solved numerically.
+    removed = [(0, 3), (1, 2), (4, 8), (5, 7)]
+    edges = [e for e in itertools.combinations(range(9), 2) if e not in removed]
+    f = make_formation("square", 9, 4.0, edges=edges)
+    p_bar = np.hstack([f.nominal, np.ones((9, 1))])
+    assert np.abs(f.stress @ p_bar).max() < 1e-9
+    assert np.linalg.eigvalsh(f.stress)[3] > 0.1  # rank 6, clearly positive definite on the complement
+    assert all(f.stress[i, j] == 0.0 for i, j in removed)
