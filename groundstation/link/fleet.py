@@ -36,6 +36,7 @@ MODE_CONFIRM_S = 4.0  # a mode change must show in telemetry this long after the
 STATUS_TEXT_GRACE_S = 0.3  # after a refusal, wait this long for the vehicle's STATUSTEXT explaining it
 STATUS_TEXT_LOOKBACK_S = 0.5  # a STATUSTEXT this long before the command started can still explain it
 DISCOVERY_POLL_S = 0.5  # re-list systems at least this often while connecting
+DROPPED_POSITION_AGE_S = 1.0  # heartbeats timed out and positions this old: the vehicle dropped
 
 _LOG_LEVEL = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
 _log_links: list[FleetLink] = []  # open links; MAVSDK's log subscription is process-global
@@ -247,8 +248,10 @@ class FleetLink:
         cache = self._vehicle(system_id).cache
         was_connected = cache.connected  # a drop ends the wait at once; a vehicle already lost may come back
 
-        def dropped() -> bool:  # heartbeats AND positions stopped: a few heartbeats lost to packet loss are no drop
-            return was_connected and not cache.connected and cache.snapshot().link_age_s(self._clock()) > 1.0
+        def dropped() -> bool:
+            """Heartbeats timed out AND positions stopped (packet loss alone can time out 3 heartbeats)."""
+            position_age_s = cache.snapshot().link_age_s(self._clock())
+            return was_connected and not cache.connected and position_age_s > DROPPED_POSITION_AGE_S
 
         await cache.wait_for(lambda: dropped() or predicate(cache.snapshot()), timeout_s)
         snapshot = cache.snapshot()
