@@ -13,7 +13,14 @@ import time
 
 import numpy as np
 
-from groundstation.core import ControlParams, Obstacles, control_accel, integrate, make_formation, slot_positions_ne
+from groundstation.core import (
+    ControlParams,
+    Obstacles,
+    control_accel,
+    integrate,
+    make_formation,
+    slot_positions_ne,
+)
 
 SIZES = (4, 6, 16, 64, 256)
 OBSTACLE_COUNTS = (3, 30)
@@ -53,7 +60,8 @@ def main() -> None:
     args = parser.parse_args()
     results = [
         {"n": n, "obstacles": m, "median_us": round(bench_case(n, m, args.repeats) * 1e6, 2)}
-        for n in SIZES for m in OBSTACLE_COUNTS
+        for n in SIZES
+        for m in OBSTACLE_COUNTS
     ]
     paper = next(r for r in results if r["n"] == 6 and r["obstacles"] == 3)
     summary = {"steps": results, "paper_scenario_43000_steps_s": round(paper["median_us"] * 43000 / 1e6, 3)}

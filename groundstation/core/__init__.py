@@ -33,14 +33,44 @@ from groundstation.core.formation import (
     slot_velocities_ne,
 )
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned, ned_to_geodetic
-from groundstation.core.limits import Geofence, breach_within, inside_geofence, min_separation, pairwise_distances
+from groundstation.core.limits import (
+    Geofence,
+    breach_within,
+    inside_geofence,
+    min_separation,
+    pairwise_distances,
+)
 from groundstation.core.stress import stress_matrix
 
 __all__ = [
-    "ROTATION_RULES", "SHAPES", "PAPER_EDGES_6",
-    "ControlParams", "Formation", "GeodeticOrigin", "Geofence", "Obstacles",
-    "breach_within", "check_leaders", "clamp_norm", "clamp_speed", "control_accel", "geodetic_to_ned",
-    "inside_geofence", "integrate", "make_formation", "min_separation", "ned_to_geodetic", "pairwise_distances",
-    "repulsion", "repulsion_potential", "rotation_ne", "rotational_force", "separation_force",
-    "separation_potential", "slot_positions_ne", "slot_velocities_ne", "stress_matrix", "velocity_command",
+    "PAPER_EDGES_6",
+    "ROTATION_RULES",
+    "SHAPES",
+    "ControlParams",
+    "Formation",
+    "GeodeticOrigin",
+    "Geofence",
+    "Obstacles",
+    "breach_within",
+    "check_leaders",
+    "clamp_norm",
+    "clamp_speed",
+    "control_accel",
+    "geodetic_to_ned",
+    "inside_geofence",
+    "integrate",
+    "make_formation",
+    "min_separation",
+    "ned_to_geodetic",
+    "pairwise_distances",
+    "repulsion",
+    "repulsion_potential",
+    "rotation_ne",
+    "rotational_force",
+    "separation_force",
+    "separation_potential",
+    "slot_positions_ne",
+    "slot_velocities_ne",
+    "stress_matrix",
+    "velocity_command",
 ]

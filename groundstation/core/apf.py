@@ -62,11 +62,17 @@ class Obstacles:
         if not (c.shape[0] == rc.size == ri.size):
             raise FormationError("obstacle arrays must have the same length")
         if np.any(~np.isfinite(c)) or np.any(rc < 0) or np.any(ri <= rc):
-            raise FormationError("every obstacle needs finite centre, collision radius >= 0 and influence > collision")
-        for name, value in (("centers_ne_m", c), ("collision_radius_m", rc), ("influence_radius_m", ri),
-                            ("band_m", ri - rc),  # (m,) influence - collision radius
-                            ("centers_c", as_complex(c)),  # (m,) centres as north + 1j * east
-                            ("min_gap_m", S_MIN * (ri - rc))):  # (m,) smallest distance beyond the collision radius
+            raise FormationError(
+                "every obstacle needs finite centre, collision radius >= 0 and influence > collision"
+            )
+        for name, value in (
+            ("centers_ne_m", c),
+            ("collision_radius_m", rc),
+            ("influence_radius_m", ri),
+            ("band_m", ri - rc),  # (m,) influence - collision radius
+            ("centers_c", as_complex(c)),  # (m,) centres as north + 1j * east
+            ("min_gap_m", S_MIN * (ri - rc)),
+        ):  # (m,) smallest distance beyond the collision radius
             object.__setattr__(self, name, value)
 
     @classmethod
@@ -113,8 +119,12 @@ def as_ne(z: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(z).view(np.float64).reshape(-1, 2)
 
 
-def band_weights(dist: np.ndarray, collision_m: np.ndarray | float, band_m: np.ndarray | float,
-                 min_gap_m: np.ndarray | float) -> np.ndarray:
+def band_weights(
+    dist: np.ndarray,
+    collision_m: np.ndarray | float,
+    band_m: np.ndarray | float,
+    min_gap_m: np.ndarray | float,
+) -> np.ndarray:
     """``(1/s - 1)^2 / d`` for distances ``dist`` (any shape): a force is ``gain * offset * weight``.
 
     ``1/s = band / (d - r_c)`` with ``d - r_c`` floored at ``min_gap_m`` (= S_MIN * band); zero beyond the band.
@@ -150,7 +160,9 @@ def obstacle_sum_c(z: np.ndarray, obstacles: Obstacles) -> np.ndarray:
         return np.zeros(n, dtype=complex)
     d = d[ii, jj]
     dist = np.maximum(np.abs(d), 1e-12)
-    f = d * band_weights(dist, obstacles.collision_radius_m[jj], obstacles.band_m[jj], obstacles.min_gap_m[jj])
+    f = d * band_weights(
+        dist, obstacles.collision_radius_m[jj], obstacles.band_m[jj], obstacles.min_gap_m[jj]
+    )
     return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
 
 
@@ -215,8 +227,9 @@ def _diagonal_inf(n: int) -> np.ndarray:
     return np.diag(np.full(n, np.inf))
 
 
-def separation_force_c(z: np.ndarray, pos_ne_m: np.ndarray, min_m: float, influence_m: float,
-                       gain: float) -> np.ndarray | None:
+def separation_force_c(
+    z: np.ndarray, pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float
+) -> np.ndarray | None:
     """(n,) complex vehicle-vehicle repulsion for positions ``z`` (n,) complex / ``pos_ne_m`` (n, 2), or None when
     no pair is closer than ``influence_m`` (the common case). Dense pairs up to 64 vehicles, a k-d tree beyond."""
     n = z.shape[0]

@@ -59,7 +59,9 @@ class ControlParams:
     leader_speed_mps: float = 3.0  # leader maximum speed
     a_max_mps2: float = 3.0  # acceleration limit (norm of the horizontal command)
     beta1: float = 30.0  # repulsion gain (m/s^2 per unit mass at mid-band / 1): |F| = beta1 (1/s - 1)^2
-    zeta1: float = 0.5  # rotational force gain: |F_rot| = zeta1 |F_rep| (dimensionless); paper: 0.05 (see apf)
+    zeta1: float = (
+        0.5  # rotational force gain: |F_rot| = zeta1 |F_rep| (dimensionless); paper: 0.05 (see apf)
+    )
     eta1: float = 1.0  # rotational force active within eta1 * influence radius (dimensionless, > 0)
     rotation_rule: str = "clockwise"  # "clockwise", "counterclockwise" or "paper" (see apf)
     # Vehicle-vehicle repulsion safety net. Like the obstacle bands, it only holds when two vehicles closing at
@@ -70,8 +72,18 @@ class ControlParams:
     separation_gain: float = 30.0  # separation gain, same shape as beta1 (m/s^2 per unit mass)
 
     def __post_init__(self) -> None:
-        positive = ("kp", "kv", "mass_kg", "leader_kp", "leader_kv", "v_max_mps", "leader_speed_mps", "a_max_mps2",
-                    "eta1", "separation_influence_m")
+        positive = (
+            "kp",
+            "kv",
+            "mass_kg",
+            "leader_kp",
+            "leader_kv",
+            "v_max_mps",
+            "leader_speed_mps",
+            "a_max_mps2",
+            "eta1",
+            "separation_influence_m",
+        )
         for name in positive:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -96,8 +108,15 @@ class ControlParams:
     def paper(cls, **overrides: float | str | bool) -> ControlParams:
         """The paper's Table 4 (kp, kv, speeds, beta1, zeta1 = 0.05) with 250-m-scale limits; ``overrides`` replace
         fields."""
-        base = cls(zeta1=0.05, v_min_mps=8.0, v_max_mps=62.0, leader_speed_mps=45.0, a_max_mps2=30.0,
-                   separation_min_m=50.0, separation_influence_m=150.0)
+        base = cls(
+            zeta1=0.05,
+            v_min_mps=8.0,
+            v_max_mps=62.0,
+            leader_speed_mps=45.0,
+            a_max_mps2=30.0,
+            separation_min_m=50.0,
+            separation_influence_m=150.0,
+        )
         return dataclasses.replace(base, **overrides) if overrides else base
 
 
@@ -105,7 +124,9 @@ class ControlParams:
 class _Plan:
     """What one (formation, params) pair needs per step, computed once."""
 
-    gains: np.ndarray  # (n, 2n) -[Gp Gv] / mass: tracking accel = gains @ [x_hat; v_hat]
+    gains: (
+        np.ndarray | None
+    )  # (n, 2n) -[Gp Gv] / mass: tracking accel = gains @ [x_hat; v_hat] (None: low_rank)
     v_min_mps: np.ndarray | None  # (n,) speed limits (leaders: 0 .. leader_speed_mps); None: no lower limit
     v_max_mps: np.ndarray  # (n,)
     inv_mass: float
@@ -132,7 +153,11 @@ def _low_rank(formation: Formation, params: ControlParams) -> tuple | None:
     return w, g_p, g_v, np.where(lead, 0.0, c / params.mass_kg)
 
 
-_last_plan: tuple = (None, None, None)  # (formation, params, plan) of the latest call: identity check, no hashing
+_last_plan: tuple = (
+    None,
+    None,
+    None,
+)  # (formation, params, plan) of the latest call: identity check, no hashing
 
 
 def _plan(formation: Formation, params: ControlParams) -> _Plan:
@@ -150,17 +175,22 @@ def _plan(formation: Formation, params: ControlParams) -> _Plan:
 def _build_plan(formation: Formation, params: ControlParams) -> _Plan:
     lead = formation.leader_mask[:, None]
     eye = np.eye(formation.n)
-    g_p = np.where(lead, params.leader_kp * eye, params.kp * formation.stress)
+    g_p = np.where(
+        lead, params.leader_kp * eye, params.kp * formation.stress
+    )  # (n, n) rows: leader PD or stress
     g_v = np.where(lead, params.leader_kv * eye, params.kv * formation.stress)
     v_min, v_max = _speed_limits(formation.leader_mask, params)
     sense = {"clockwise": 1j, "counterclockwise": -1j}.get(params.rotation_rule)
     fixed = sense is not None and params.eta1 >= 1.0
     gain = params.beta1 * (1.0 + sense * params.zeta1) / params.mass_kg if fixed else None
-    return _Plan(np.hstack([g_p, g_v]) / -params.mass_kg, v_min, v_max, 1.0 / params.mass_kg, gain,
-                 _low_rank(formation, params))
+    low_rank = _low_rank(formation, params)
+    gains = None if low_rank is not None else np.hstack([g_p, g_v]) / -params.mass_kg
+    return _Plan(gains, v_min, v_max, 1.0 / params.mass_kg, gain, low_rank)
 
 
-def _speed_limits(leader_mask: np.ndarray | None, params: ControlParams) -> tuple[np.ndarray | None, np.ndarray]:
+def _speed_limits(
+    leader_mask: np.ndarray | None, params: ControlParams
+) -> tuple[np.ndarray | None, np.ndarray]:
     """(v_min (n,) or None when there is no lower limit, v_max (n,)) for the leaders in ``leader_mask``."""
     if leader_mask is None:
         return (params.v_min_mps or None), np.float64(params.v_max_mps)
@@ -202,17 +232,22 @@ def control_accel(
     z = as_complex(pos_ne_m)
     extra = None
     if len(obstacles):
-        if plan.obstacle_gain is not None:  # fixed-sense rotation active wherever the repulsion is: one multiply
+        if (
+            plan.obstacle_gain is not None
+        ):  # fixed-sense rotation active wherever the repulsion is: one multiply
             extra = obstacle_sum_c(z, obstacles) * plan.obstacle_gain
         else:
             d, dist, w = obstacle_weights_c(z, obstacles)
             forces = params.beta1 * d * w
             rot_forces = forces * (dist <= params.eta1 * obstacles.influence_radius_m)
-            extra = (np.add.reduce(forces, axis=1) + rotation_c(rot_forces, as_complex(slot_pos_ne_m) - z, params.zeta1,
-                                                          params.rotation_rule)) * plan.inv_mass
+            rotation = rotation_c(
+                rot_forces, as_complex(slot_pos_ne_m) - z, params.zeta1, params.rotation_rule
+            )
+            extra = (np.add.reduce(forces, axis=1) + rotation) * plan.inv_mass
     if params.separation_enabled:
-        sep = separation_force_c(z, pos_ne_m, params.separation_min_m, params.separation_influence_m,
-                                 params.separation_gain)
+        sep = separation_force_c(
+            z, pos_ne_m, params.separation_min_m, params.separation_influence_m, params.separation_gain
+        )
         if sep is not None:
             extra = sep * plan.inv_mass if extra is None else extra + sep * plan.inv_mass
     if extra is not None:
@@ -227,7 +262,9 @@ def clamp_norm(vectors: np.ndarray, max_norm: float | np.ndarray) -> np.ndarray:
     return vectors * (max_norm / np.maximum(norm, max_norm))[:, None]
 
 
-def clamp_speed(vel_ne_mps: np.ndarray, v_min_mps: float | np.ndarray, v_max_mps: float | np.ndarray) -> np.ndarray:
+def clamp_speed(
+    vel_ne_mps: np.ndarray, v_min_mps: float | np.ndarray, v_max_mps: float | np.ndarray
+) -> np.ndarray:
     """(n, 2) velocities with speeds clamped to [v_min, v_max] (scalars or (n,)); a zero velocity stays zero."""
     return as_ne(_clamp_speed_c(as_complex(vel_ne_mps), v_min_mps, v_max_mps))
 
@@ -240,7 +277,10 @@ def _clamp_speed_c(v: np.ndarray, v_min: float | np.ndarray | None, v_max: float
     return v * (np.minimum(np.maximum(speed, v_min), v_max) / np.maximum(speed, 1e-300))
 
 
-def _limits_for(leader_mask: np.ndarray | Formation | None, params: ControlParams):
+def _limits_for(
+    leader_mask: np.ndarray | Formation | None, params: ControlParams
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Speed limits for a leader mask, a Formation (cached) or None (follower limits for all)."""
     if isinstance(leader_mask, Formation):
         plan = _plan(leader_mask, params)
         return plan.v_min_mps, plan.v_max_mps
@@ -257,7 +297,7 @@ def velocity_command(
     """(n, 2) velocity setpoint ``clamp(v + a dt)`` (eq. 14). ``leader_mask`` (n,) bool, or the Formation (faster:
     its limits are cached), selects the leader limits; None applies the follower limits to all."""
     v_min, v_max = _limits_for(leader_mask, params)
-    return as_ne(_clamp_speed_c(as_complex(vel_ne_mps) + as_complex(accel_ne_mps2) * dt_s, v_min, v_max))
+    return as_ne(_clamp_speed_c(as_complex(vel_ne_mps + accel_ne_mps2 * dt_s), v_min, v_max))
 
 
 def integrate(
@@ -272,5 +312,5 @@ def integrate(
 
     ``leader_mask`` as in ``velocity_command``."""
     v_min, v_max = _limits_for(leader_mask, params)
-    vel = _clamp_speed_c(as_complex(vel_ne_mps) + as_complex(accel_ne_mps2) * dt_s, v_min, v_max)
-    return as_ne(as_complex(pos_ne_m) + vel * dt_s), as_ne(vel)
+    vel = as_ne(_clamp_speed_c(as_complex(vel_ne_mps + accel_ne_mps2 * dt_s), v_min, v_max))
+    return pos_ne_m + vel * dt_s, vel

@@ -84,7 +84,7 @@ def _nominal(shape: str, n: int) -> tuple[np.ndarray, tuple[tuple[int, int], ...
     """(nominal in spacing units (n, 2), edges or None for the complete graph, shape_matrix)."""
     eye = np.eye(2)
     if shape == "square":
-        k = int(round(np.sqrt(n)))
+        k = round(np.sqrt(n))
         if n < 4 or k * k != n:
             raise FormationError(f"square needs a square number of vehicles (4, 9, 16, ...), got {n}")
         gx, gy = np.meshgrid(np.arange(k, dtype=float), np.arange(k, dtype=float), indexing="ij")
@@ -98,8 +98,12 @@ def _nominal(shape: str, n: int) -> tuple[np.ndarray, tuple[tuple[int, int], ...
             flat = np.array([[0.0, 0.0], [2.0 / _SQRT3_2, 1.0]])  # y' = y + 2 x / h: apex to y = +2
             edges = None
         elif n == 6:
-            r = np.array([[2 * _SQRT3_2, 0.0], [_SQRT3_2, -0.5], [_SQRT3_2, 0.5], [0.0, -1.0], [0.0, 0.0], [0.0, 1.0]])
-            flat = np.array([[0.0, 0.0], [0.5 / _SQRT3_2, -3.0]])  # the paper's line: 1, 2, 2, 1, 4 from vehicle 0
+            r = np.array(
+                [[2 * _SQRT3_2, 0.0], [_SQRT3_2, -0.5], [_SQRT3_2, 0.5], [0.0, -1.0], [0.0, 0.0], [0.0, 1.0]]
+            )
+            flat = np.array(
+                [[0.0, 0.0], [0.5 / _SQRT3_2, -3.0]]
+            )  # the paper's line: 1, 2, 2, 1, 4 from vehicle 0
             edges = PAPER_EDGES_6
         else:
             raise FormationError(f"triangle needs 4 or 6 vehicles, got {n}")
@@ -137,7 +141,9 @@ def make_formation(
     edges = tuple(sorted({(min(int(i), int(j)), max(int(i), int(j))) for i, j in edges}))
     lead = check_leaders(r, (0, 1, 2) if leaders is None else leaders)
     omega = stress_matrix(r, edges)
-    return Formation(shape=shape, nominal=r, edges=edges, stress=omega, leaders=lead, shape_matrix=shape_matrix)
+    return Formation(
+        shape=shape, nominal=r, edges=edges, stress=omega, leaders=lead, shape_matrix=shape_matrix
+    )
 
 
 def rotation_ne(heading_rad: float) -> np.ndarray:

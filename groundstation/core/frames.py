@@ -22,17 +22,28 @@ class GeodeticOrigin:
     alt_m: float = 0.0
 
 
-def geodetic_to_ned(lat_deg: np.ndarray | float, lon_deg: np.ndarray | float, alt_m: np.ndarray | float,
-                    origin: GeodeticOrigin) -> np.ndarray:
+def geodetic_to_ned(
+    lat_deg: np.ndarray | float,
+    lon_deg: np.ndarray | float,
+    alt_m: np.ndarray | float,
+    origin: GeodeticOrigin,
+) -> np.ndarray:
     """(..., 3) NED position in metres of geodetic points (broadcast shapes ``...``) relative to ``origin``."""
-    n, e, d = pymap3d.geodetic2ned(np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float),
-                                   np.asarray(alt_m, dtype=float), origin.lat_deg, origin.lon_deg, origin.alt_m)
+    n, e, d = pymap3d.geodetic2ned(
+        np.asarray(lat_deg, dtype=float),
+        np.asarray(lon_deg, dtype=float),
+        np.asarray(alt_m, dtype=float),
+        origin.lat_deg,
+        origin.lon_deg,
+        origin.alt_m,
+    )
     return np.stack(np.broadcast_arrays(n, e, d), axis=-1)
 
 
 def ned_to_geodetic(ned_m: np.ndarray, origin: GeodeticOrigin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lat_deg, lon_deg, alt_m), each of shape ``...``, of NED points ``ned_m`` (..., 3) around ``origin``."""
     ned = np.asarray(ned_m, dtype=float)
-    lat, lon, alt = pymap3d.ned2geodetic(ned[..., 0], ned[..., 1], ned[..., 2],
-                                         origin.lat_deg, origin.lon_deg, origin.alt_m)
+    lat, lon, alt = pymap3d.ned2geodetic(
+        ned[..., 0], ned[..., 1], ned[..., 2], origin.lat_deg, origin.lon_deg, origin.alt_m
+    )
     return np.asarray(lat), np.asarray(lon), np.asarray(alt)

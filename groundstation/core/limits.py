@@ -12,7 +12,14 @@ import numpy as np
 from groundstation.core.control import clamp_speed
 from groundstation.errors import FormationError
 
-__all__ = ["Geofence", "inside_geofence", "breach_within", "pairwise_distances", "min_separation", "clamp_speed"]
+__all__ = [
+    "Geofence",
+    "breach_within",
+    "clamp_speed",
+    "inside_geofence",
+    "min_separation",
+    "pairwise_distances",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,7 +41,9 @@ class Geofence:
         if self.polygon_ne_m is not None:
             poly = np.asarray(self.polygon_ne_m, dtype=float)
             if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-                raise FormationError(f"a geofence polygon needs at least 3 (north, east) vertices, got {poly.shape}")
+                raise FormationError(
+                    f"a geofence polygon needs at least 3 (north, east) vertices, got {poly.shape}"
+                )
             object.__setattr__(self, "polygon_ne_m", poly)
         elif not self.radius_m > 0:
             raise FormationError(f"a geofence radius must be positive, got {self.radius_m}")
@@ -53,7 +62,10 @@ def inside_geofence(pos_ned_m: np.ndarray, fence: Geofence) -> np.ndarray:
         return ok_alt & (np.einsum("...k,...k->...", d, d) <= fence.radius_m**2)
     a = fence.polygon_ne_m
     b = np.roll(a, -1, axis=0)
-    x, y = ne[..., None, 0], ne[..., None, 1]  # ray toward +east from each point, crossing count (even-odd rule)
+    x, y = (
+        ne[..., None, 0],
+        ne[..., None, 1],
+    )  # ray toward +east from each point, crossing count (even-odd rule)
     crosses = (a[:, 0] > x) != (b[:, 0] > x)
     with np.errstate(divide="ignore", invalid="ignore"):
         y_cross = a[:, 1] + (x - a[:, 0]) * (b[:, 1] - a[:, 1]) / (b[:, 0] - a[:, 0])
@@ -61,8 +73,9 @@ def inside_geofence(pos_ned_m: np.ndarray, fence: Geofence) -> np.ndarray:
     return ok_alt & inside
 
 
-def breach_within(pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, fence: Geofence, lookahead_s: float,
-                  samples: int = 5) -> np.ndarray:
+def breach_within(
+    pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, fence: Geofence, lookahead_s: float, samples: int = 5
+) -> np.ndarray:
     """(n,) bool: vehicles outside the fence now or at any of ``samples`` points of straight flight up to
     ``lookahead_s`` seconds ahead at their current velocity (n, 3)."""
     t = np.linspace(0.0, lookahead_s, samples + 1)

@@ -67,7 +67,11 @@ def _max_min_eig(basis: np.ndarray) -> np.ndarray:
         c0 = np.tensordot(basis, np.eye(basis.shape[1]), axes=([1, 2], [0, 1]))  # projection of the identity
         c0 = c0 / np.linalg.norm(c0) if np.linalg.norm(c0) > _TOL else np.ones(k) / np.sqrt(k)
         res = scipy.optimize.minimize(
-            objective, c0, jac=True, method="SLSQP", options={"maxiter": 500, "ftol": 1e-12},
+            objective,
+            c0,
+            jac=True,
+            method="SLSQP",
+            options={"maxiter": 500, "ftol": 1e-12},
             constraints=[{"type": "ineq", "fun": lambda c: 1.0 - c @ c, "jac": lambda c: -2.0 * c}],
         )
         c = res.x if np.linalg.norm(res.x) > _TOL and lam_min(res.x) >= lam_min(c0) else c0
@@ -75,7 +79,9 @@ def _max_min_eig(basis: np.ndarray) -> np.ndarray:
     return np.tensordot(c, basis, axes=1)
 
 
-def stress_matrix(nominal: np.ndarray, edges: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> np.ndarray:
+def stress_matrix(
+    nominal: np.ndarray, edges: tuple[tuple[int, int], ...] | list[tuple[int, int]]
+) -> np.ndarray:
     """Stress matrix ``Omega`` (n, n) of ``nominal`` (n, d) on the undirected graph ``edges`` (0-based pairs).
 
     Raises FormationError when the nominal does not affinely span R^d (Lemma 1), when an edge is invalid, or
@@ -109,7 +115,9 @@ def stress_matrix(nominal: np.ndarray, edges: tuple[tuple[int, int], ...] | list
             raise FormationError(
                 f"the graph with {len(edge_set)} edges admits no equilibrium stress for this formation"
             )
-        basis = np.tensordot(free.T, sym, axes=1)  # (f, k, k), orthonormal because free has orthonormal columns
+        basis = np.tensordot(
+            free.T, sym, axes=1
+        )  # (f, k, k), orthonormal because free has orthonormal columns
         m = _max_min_eig(basis)
     else:
         m = np.eye(k)  # complete graph: every M is feasible and the identity maximises lambda_min / ||M||_F

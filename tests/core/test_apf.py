@@ -29,7 +29,9 @@ def _fd_gradient(f, pos, h=1e-6):
 def test_repulsion_is_negative_gradient_of_potential():
     rng = np.random.default_rng(1)
     pos = np.vstack([rng.uniform(-10, 10, (20, 2)), rng.uniform(15, 45, (20, 2))])
-    pos = pos[np.min(np.linalg.norm(pos[:, None] - OBS.centers_ne_m, axis=2) - OBS.collision_radius_m, axis=1) > 0.5]
+    pos = pos[
+        np.min(np.linalg.norm(pos[:, None] - OBS.centers_ne_m, axis=2) - OBS.collision_radius_m, axis=1) > 0.5
+    ]
     grad = _fd_gradient(lambda p: repulsion_potential(p, OBS, 30.0).sum(), pos)
     force = repulsion(pos, OBS, 30.0)
     assert np.abs(force).max() > 1.0  # the sample really is inside the bands

@@ -28,7 +28,9 @@ def _reference_accel(pos, vel, slots, slot_vel, formation, obstacles, p):
             track = np.zeros(2)
             for j in range(n):
                 if j != i:
-                    track -= w[i, j] * (p.kp * (ep - (pos[j] - slots[j])) + p.kv * (ev - (vel[j] - slot_vel[j])))
+                    track -= w[i, j] * (
+                        p.kp * (ep - (pos[j] - slots[j])) + p.kv * (ev - (vel[j] - slot_vel[j]))
+                    )
         track = track / p.mass_kg
         if np.linalg.norm(track) > p.a_max_mps2:
             track *= p.a_max_mps2 / np.linalg.norm(track)
@@ -65,14 +67,20 @@ def _reference_accel(pos, vel, slots, slot_vel, formation, obstacles, p):
 
 @pytest.mark.parametrize(
     ("shape", "n", "m", "rule"),
-    [("triangle", 6, 4, "clockwise"), ("triangle", 6, 4, "paper"), ("square", 16, 20, "clockwise"),
-     ("square", 81, 3, "counterclockwise")],  # dense, per-obstacle, sparse obstacle pairs, low-rank + k-d tree
+    [
+        ("triangle", 6, 4, "clockwise"),
+        ("triangle", 6, 4, "paper"),
+        ("square", 16, 20, "clockwise"),
+        ("square", 81, 3, "counterclockwise"),
+    ],  # dense, per-obstacle, sparse obstacle pairs, low-rank + k-d tree
 )
 def test_vectorised_step_equals_plain_loop(shape, n, m, rule):
     rng = np.random.default_rng(n + m)
     f = make_formation(shape, n, 5.0)
     obstacles = Obstacles(rng.uniform(-10, 10, (m, 2)), np.full(m, 1.0), np.full(m, 6.0))
-    params = ControlParams(a_max_mps2=40.0, mass_kg=1.7, rotation_rule=rule, eta1=0.8 if rule == "paper" else 1.0)
+    params = ControlParams(
+        a_max_mps2=40.0, mass_kg=1.7, rotation_rule=rule, eta1=0.8 if rule == "paper" else 1.0
+    )
     span = 12 if n < 20 else 25
     for _ in range(20 if n < 20 else 3):
         pos, vel = rng.uniform(-span, span, (n, 2)), rng.normal(size=(n, 2))
@@ -168,8 +176,15 @@ def test_speed_and_acceleration_limits():
     assert np.allclose(pos, new_vel * 0.5)
     f = make_formation("square", 4, 5.0)
     far = slot_positions_ne(f, [0.0, 0.0], 0.0) + 1000.0
-    acc = control_accel(far, np.zeros((4, 2)), slot_positions_ne(f, [0.0, 0.0], 0.0), np.zeros((4, 2)), f,
-                        Obstacles.empty(), params)
+    acc = control_accel(
+        far,
+        np.zeros((4, 2)),
+        slot_positions_ne(f, [0.0, 0.0], 0.0),
+        np.zeros((4, 2)),
+        f,
+        Obstacles.empty(),
+        params,
+    )
     assert np.allclose(np.linalg.norm(acc[:3], axis=1), 3.0)  # leaders head back at the acceleration limit
     assert np.allclose(acc[3], 0.0)  # a translated formation is in the stress's null space: no follower force
 
@@ -193,8 +208,16 @@ def test_bad_parameters_are_one_clear_error(kwargs, message):
 def test_paper_parameters_and_vehicle_count_mismatch():
     p = ControlParams.paper()
     assert (p.kp, p.kv, p.v_min_mps, p.v_max_mps, p.leader_speed_mps, p.beta1, p.zeta1) == (
-        0.5, 2.0, 8.0, 62.0, 45.0, 30.0, 0.05)
+        0.5,
+        2.0,
+        8.0,
+        62.0,
+        45.0,
+        30.0,
+        0.05,
+    )
     f = make_formation("square", 4, 5.0)
     with pytest.raises(FormationError, match="formation has 4 slots but 3 vehicles"):
-        control_accel(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), f,
-                      Obstacles.empty(), p)
+        control_accel(
+            np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), f, Obstacles.empty(), p
+        )

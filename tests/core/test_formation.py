@@ -51,7 +51,15 @@ def test_heading_rotates_forward_to_east_and_scale_stretches():
 
 def test_slot_velocities_match_finite_differences():
     f = make_formation("triangle", 6, 5.0)
-    center, vel, h, h_rate, s, s_rate, dt = np.array([3.0, 4.0]), np.array([1.0, -2.0]), 0.4, 0.2, 1.5, -0.1, 1e-6
+    center, vel, h, h_rate, s, s_rate, dt = (
+        np.array([3.0, 4.0]),
+        np.array([1.0, -2.0]),
+        0.4,
+        0.2,
+        1.5,
+        -0.1,
+        1e-6,
+    )
 
     def at(t):
         return slot_positions_ne(f, center + vel * t, h + h_rate * t, s + s_rate * t)

@@ -19,18 +19,23 @@ ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL default home
 
 
 def test_geodetic_to_ned_offsets_and_round_trip():
-    ned = geodetic_to_ned([47.397742 + 0.001, 47.397742], [8.545594, 8.545594 + 0.001], [488.0, 478.0], ORIGIN)
+    ned = geodetic_to_ned(
+        [47.397742 + 0.001, 47.397742], [8.545594, 8.545594 + 0.001], [488.0, 478.0], ORIGIN
+    )
     assert ned.shape == (2, 3)
     assert ned[0, 0] == pytest.approx(111.2, abs=0.5) and abs(ned[0, 1]) < 1e-6  # 0.001 deg north ~ 111 m
-    assert ned[1, 1] == pytest.approx(75.3, abs=0.5) and ned[1, 2] == pytest.approx(10.0, abs=0.01)  # 10 m lower
+    assert ned[1, 1] == pytest.approx(75.3, abs=0.5) and ned[1, 2] == pytest.approx(
+        10.0, abs=0.01
+    )  # 10 m lower
     lat, lon, alt = ned_to_geodetic(ned, ORIGIN)
     assert np.allclose(lat, [47.398742, 47.397742], atol=1e-9)
     assert np.allclose(lon, [8.545594, 8.546594], atol=1e-9)
     assert np.allclose(alt, [488.0, 478.0], atol=1e-6)
 
 
-SQUARE = Geofence(polygon_ne_m=np.array([[-50, -50], [-50, 50], [50, 50], [50, -50.0]]), min_alt_m=2.0,
-                  max_alt_m=30.0)
+SQUARE = Geofence(
+    polygon_ne_m=np.array([[-50, -50], [-50, 50], [50, 50], [50, -50.0]]), min_alt_m=2.0, max_alt_m=30.0
+)
 
 
 def test_polygon_and_altitude_fence():
