@@ -31,7 +31,7 @@ from groundstation.tui.map import MapView
 from groundstation.tui.screens import ConfirmScreen, HelpScreen
 from groundstation.tui.status import EventLog, StatusBar, status_text
 
-REFRESH_HZ = 8.0  # screen refresh rate; the control loop runs on its own, much faster
+REFRESH_HZ = 5.0  # screen refresh rate; the control loop runs on its own, much faster
 
 
 def _bindings() -> list[Binding]:

@@ -3,13 +3,15 @@
 Textual renders a frame synchronously (tens of milliseconds for a large terminal); on the same event loop that
 would make the fixed-rate loop late by as much. Here the Station lives on a thread of its own; the screen reads
 its immutable snapshots (``snapshot()`` and ``check()`` only read) and sends commands, which run on the engine's
-loop. The GIL still interleaves the two threads every few milliseconds (``sys.getswitchinterval``).
+loop. The GIL still interleaves the two threads: while entered, the switch interval is lowered to 0.5 ms so
+that the engine gets the GIL back quickly while a frame is drawn (``bench/tui_loop.py`` measures the effect).
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import sys
 import threading
 from collections.abc import Callable, Coroutine
 from typing import Any, Self
@@ -18,7 +20,8 @@ from groundstation.state import StationSnapshot
 from groundstation.station import Station
 
 START_TIMEOUT_S = 30.0
-STOP_TIMEOUT_S = 60.0  # leaving the station brings every vehicle in offboard into HOLD first
+STOP_TIMEOUT_S = 60.0
+GIL_SWITCH_INTERVAL_S = 0.0005  # the engine waits at most this long for the GIL while the screen draws (default 5 ms)  # leaving the station brings every vehicle in offboard into HOLD first
 
 
 class EngineThread:
@@ -44,6 +47,8 @@ class EngineThread:
         return self._station
 
     def __enter__(self) -> Self:
+        self._switch_interval_s = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self._thread.start()
         try:
             self._ready.result(timeout=START_TIMEOUT_S)
@@ -56,6 +61,7 @@ class EngineThread:
         if self._stop is not None and not self._loop.is_closed():
             self._loop.call_soon_threadsafe(self._stop.set)
         self._thread.join(timeout=STOP_TIMEOUT_S)
+        sys.setswitchinterval(self._switch_interval_s)
         if self._error is not None:
             raise self._error
 
