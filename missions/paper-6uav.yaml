@@ -18,7 +18,7 @@ description: "Zhang et al. 2024, Section 6.1.1: six UAVs, triangle -> line -> 18
 altitude_m: 10
 spacing_m: 250
 rate_hz: 20
-start_center_ne_m: [-250, 230]
+start_center_ne_m: [-700, 230]        # about the middle of the Table 2 starts: formed by t = 60 s
 fleet:
   - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
   - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
@@ -54,11 +54,11 @@ simulation:
 steps:
   - takeoff
   - formation: triangle
-  - goto: {waypoints_ne_m: [[7670, 230]], speed_mps: 45}          # 7920 m at 45 m/s: ends at t = 176 s
+  - goto: {waypoints_ne_m: [[7220, 230]], speed_mps: 45}          # 7920 m at 45 m/s: ends at t = 176 s
   - formation: {shape: line, transition_s: 20, wait: false}
-  - goto: {waypoints_ne_m: [[10100, 230]], speed_mps: 45}         # 2430 m: ends at t = 230 s
+  - goto: {waypoints_ne_m: [[9650, 230]], speed_mps: 45}          # 2430 m: ends at t = 230 s
   - goto:                                                          # the 180-degree turn, then to the target
-      waypoints_ne_m: [[12500, 230], [12500, -4570], [8000, -4570]]
+      waypoints_ne_m: [[12050, 230], [12050, -4570], [7550, -4570]]
       speed_mps: 45
       corner_radius_m: 2400
       face_path: true
