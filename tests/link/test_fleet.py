@@ -56,6 +56,19 @@ async def truth_until(
     return truth
 
 
+async def setpoints_stop_arriving(swarm: Swarm, system_id: int, timeout_s: float) -> None:
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    before = swarm.vehicle(system_id).setpoints_received
+    while True:
+        await asyncio.sleep(0.3)
+        now = swarm.vehicle(system_id).setpoints_received
+        if now == before:
+            return
+        assert loop.time() < deadline, f"vehicle {system_id} still receives setpoints"
+        before = now
+
+
 async def take_off(fleet: FleetLink, swarm: Swarm, system_id: int, altitude_m: float) -> None:
     await fleet.arm(system_id)
     assert swarm.vehicle(system_id).armed
@@ -172,14 +185,16 @@ async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm
         await fleet.connect(timeout_s=10, require_healthy=True)
         with pytest.raises(CommandRefused, match="no velocity setpoint sent yet"):
             await fleet.start_offboard(14)
+        # 11 is primed long before start_offboard (pitfall 6: MAVSDK stops streaming after ~4 s)
+        fleet.send_velocity_ned_nowait(11, (0.0, 0.0, 0.0), 0.0)
         assert await fleet.for_all(lambda sid: take_off(fleet, swarm, sid, 3.0), flyers) == {
             11: None,
             14: None,
         }
+        await setpoints_stop_arriving(swarm, 11, timeout_s=8)  # MAVSDK gave up on the stale priming
         swarm.inject(13, "link_down")
         try:
-            for sid, velocity in velocities.items():
-                fleet.send_velocity_ned_nowait(sid, velocity, 0.0)
+            fleet.send_velocity_ned_nowait(14, velocities[14], 0.0)
             assert await fleet.for_all(fleet.start_offboard, flyers) == {11: None, 14: None}
             start = {sid: np.array(swarm.vehicle(sid).pos_ned_m) for sid in flyers}
             for _ in range(60):  # 3 s at 20 Hz, also to the vehicle whose link is down: it must not matter
