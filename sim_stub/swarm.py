@@ -295,7 +295,11 @@ class SwarmEngine:
         for i, vehicle in enumerate(self.vehicles):
             if self._reboot_until[i] is not None:
                 continue
-            out = vehicle.control(now_s)
+            try:
+                out = vehicle.control(now_s)
+            except Exception as exc:  # one vehicle's bug must not stop the others  # noqa: BLE001
+                self._log(vehicle.system_id, f"controller error: {exc!r}")
+                continue
             vel_cmd[i] = out.vel_ned_mps
             yaw_cmd[i] = out.yaw_rad
             motors[i] = out.motors_on

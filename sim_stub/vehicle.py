@@ -19,6 +19,7 @@ from sim_stub import px4
 from sim_stub.geo import LocalFrame
 
 HOLD_GAIN_PER_S = 1.0  # position error -> velocity in position-holding modes
+TAKEOFF_GAIN_PER_S = 2.0  # height error -> climb rate near the takeoff altitude (capped by MPC_TKO_SPEED)
 ARRIVED_M = 0.15
 LAND_FAST_ABOVE_M = 10.0  # PX4 descends at MPC_Z_VEL_MAX_DN above this height, MPC_LAND_SPEED below
 SEV_INFO, SEV_WARNING, SEV_CRITICAL = 6, 4, 2
@@ -226,6 +227,10 @@ class Vehicle:
             c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
             vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
         yaw = math.nan if mask & 0x400 else float(msg.yaw)
+        if vel is not None:
+            vel = np.nan_to_num(vel)  # PX4: a NaN velocity component is not controlled
+        if pos is not None and np.isnan(pos).all():
+            pos = None
         if pos is None and vel is None:
             return
         self.setpoint = Setpoint(pos, vel, yaw, now_s)
@@ -450,7 +455,7 @@ class Vehicle:
 
     def _towards(self, target: np.ndarray, speed_mps: float) -> np.ndarray:
         """Velocity that brings the vehicle to target (local NED) and stops there."""
-        err = target - self.pos_local_m
+        err = np.nan_to_num(target - self.pos_local_m)  # NaN target axes are not position-controlled
         vel = err * HOLD_GAIN_PER_S
         speed = float(np.linalg.norm(vel[:2]))
         if speed > speed_mps:
@@ -469,11 +474,13 @@ class Vehicle:
                 return np.zeros(3), math.nan
             return vel, sp.yaw_rad
         if mode == "AUTO.TAKEOFF" and self.target_local_m is not None:
-            vel = self._towards(self.target_local_m, cruise)
-            vel[2] = -float(self.params["MPC_TKO_SPEED"]) if self.pos_local_m[2] - self.target_local_m[2] > 0.5 else vel[2]
-            if abs(self.pos_local_m[2] - self.target_local_m[2]) < ARRIVED_M:
+            target = self.target_local_m
+            below_m = float(self.pos_local_m[2] - target[2])
+            vel = self._towards(target, cruise)
+            vel[2] = -min(float(self.params["MPC_TKO_SPEED"]), max(TAKEOFF_GAIN_PER_S * below_m, 0.0))
+            if below_m < ARRIVED_M:
                 self._set_mode("AUTO.LOITER", now_s)
-                self.target_local_m = self.target_local_m.copy()
+                self.target_local_m = target
             return vel, math.nan
         if mode == "AUTO.LAND":
             return self._land_velocity(), math.nan
