@@ -1,11 +1,12 @@
 """Loop-side cost of FleetLink.send_velocity_ned_nowait, with all links up and with one link down.
 
-Usage: python bench/link_setpoints.py [--json] [--seconds S] [--rate-hz R] [--vehicles N]
+Usage: python bench/link_setpoints.py [--json] [--seconds S] [--rate-hz R] [--vehicles N] [--telemetry-hz T]
 An emulated swarm runs in a child process (`python -m sim_stub`); a 50 Hz loop sends velocity setpoints to every
 vehicle. Phase "down" takes vehicle 2's link down and keeps 8 commands to it in flight (each waits for MAVSDK's
 2 s timeout on an executor thread: pitfall 7). Printed per phase: call time of send_velocity_ned_nowait (us),
-setpoint age just before the next send (ms: how long MAVSDK took to accept the previous one), and setpoints the
-healthy vehicles received per second (MAVSDK also resends the last one at 20 Hz on its own).
+setpoint age just before the next send (ms: about one period unless a setpoint waited), setpoints the healthy
+vehicles received per second (MAVSDK also resends the last one at 20 Hz on its own), position updates per
+second seen in the link's telemetry, and the time to connect until healthy.
 Target in both phases: call p99 < 100 us; healthy setpoint age p99 < 2 periods (40 ms at 50 Hz), i.e. no
 setpoint of a healthy vehicle waits behind the dead one.
 """
@@ -45,11 +46,14 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
     received_before = {t.system_id: t.setpoints_received for t in swarm.truth()}
     calls_s: list[float] = []
     ages_s: list[float] = []
+    position_times = {sid: set() for sid in healthy}  # distinct arrival times seen (sampled at the loop rate)
     loop = asyncio.get_running_loop()
     period = 1.0 / rate_hz
     start = next_tick = loop.time()
     while (now := loop.time()) < start + seconds:
         ages_s += [fleet.setpoint_age_s(sid) for sid in healthy] if now > start + 0.5 else []
+        for sid in healthy:
+            position_times[sid].add(fleet.telemetry(sid).position_time_s)
         for k, sid in enumerate(ids):
             t0 = time.perf_counter()
             fleet.send_velocity_ned_nowait(sid, (0.0, 0.0, 0.0), 90.0 * k)
@@ -75,22 +79,27 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
         "healthy_age_p99_ms": float(np.percentile(ages_ms, 99)),
         "healthy_age_max_ms": float(ages_ms.max()),
         "healthy_received_hz_min": float(min(rates)),
+        "healthy_position_updates_hz_min": min(len(times) for times in position_times.values()) / elapsed,
     }
 
 
-async def run(vehicles: int, seconds: float, rate_hz: float) -> list[dict]:
+async def run(vehicles: int, seconds: float, rate_hz: float, telemetry_hz: float) -> list[dict]:
     gcs, veh = free_port_blocks(vehicles)
     with SwarmProcess(count=vehicles, gcs_base_port=gcs, vehicle_base_port=veh) as swarm:
         specs = [
             VehicleLinkSpec(sid, f"udpin://127.0.0.1:{p}")
             for sid, p in zip(swarm.system_ids, swarm.gcs_ports)
         ]
-        async with FleetLink(specs) as fleet:
-            await fleet.connect(timeout_s=15)
+        t0 = time.perf_counter()
+        async with FleetLink(specs, telemetry_rate_hz=telemetry_hz) as fleet:
+            await fleet.connect(timeout_s=15, require_healthy=True)
+            connect_s = time.perf_counter() - t0
             results = [await _phase(fleet, swarm, seconds, rate_hz, down=False)]
             swarm.inject(DOWN_ID, "link_down")
             results.append(await _phase(fleet, swarm, seconds, rate_hz, down=True))
             swarm.inject(DOWN_ID, "link_up")
+    for result in results:
+        result["connect_healthy_s"] = connect_s
     return results
 
 
@@ -100,17 +109,22 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=8.0, help="length of each phase")
     parser.add_argument("--rate-hz", type=float, default=50.0, help="setpoint rate per vehicle")
     parser.add_argument("--vehicles", type=int, default=4)
+    parser.add_argument(
+        "--telemetry-hz", type=float, default=20.0, help="position rate asked of each vehicle"
+    )
     args = parser.parse_args()
-    results = asyncio.run(run(args.vehicles, args.seconds, args.rate_hz))
+    results = asyncio.run(run(args.vehicles, args.seconds, args.rate_hz, args.telemetry_hz))
     if args.json:
         print(json.dumps(results, indent=2))
         return
+    print(f"connect + healthy ({args.vehicles} vehicles): {results[0]['connect_healthy_s']:.2f} s")
     for r in results:
         print(
-            f"{r['phase']}: {r['calls']} calls, send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
-            f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy setpoint age p50 "
-            f"{r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, max "
-            f"{r['healthy_age_max_ms']:.1f} ms; healthy vehicles received >= {r['healthy_received_hz_min']:.1f}/s"
+            f"{r['phase']}: {r['calls']} calls; send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
+            f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy vehicles: setpoint age "
+            f"p50 {r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, "
+            f"max {r['healthy_age_max_ms']:.1f} ms, setpoints received >= {r['healthy_received_hz_min']:.1f}/s, "
+            f"positions >= {r['healthy_position_updates_hz_min']:.1f}/s"
         )
 
 
