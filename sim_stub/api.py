@@ -218,6 +218,11 @@ class SwarmProcess(SwarmHandle):
     def pid(self) -> int:
         return self._proc.pid
 
+    @property
+    def returncode(self) -> int | None:
+        """Exit status once stopped (0 after a clean SIGTERM shutdown), None while running."""
+        return self._proc.poll()
+
     def _call(self, op: str, **fields: Any) -> Any:
         if self._client is None:
             raise ConnectionError("emulator not running")

@@ -1,0 +1,52 @@
+"""The `python -m sim_stub` process: start-up lines, refusals, control channel, truth log, clean shutdown."""
+
+from __future__ import annotations
+
+import csv
+import socket
+import subprocess
+import sys
+import time
+
+from sim_stub import SwarmProcess, free_port_blocks
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "sim_stub", *args], capture_output=True, text=True, timeout=30)
+
+
+def test_refuses_a_taken_port_with_one_clear_line():
+    gcs, veh = free_port_blocks(2)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", veh + 1))
+        result = run_cli("--vehicles", "2", "--gcs-base-port", str(gcs), "--vehicle-base-port", str(veh))
+    assert result.returncode == 2
+    assert f"port {veh + 1} (vehicle 2) is already in use" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_rejects_a_bad_layout_without_traceback():
+    result = run_cli("--vehicles", "3", "--layout", "0,0;5,5")
+    assert result.returncode == 2
+    assert "expected 3 north,east pairs" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_subprocess_serves_truth_faults_and_log_then_stops_cleanly(tmp_path):
+    gcs, veh = free_port_blocks(3)
+    log_path = tmp_path / "truth.csv"
+    swarm = SwarmProcess(count=3, gcs_base_port=gcs, vehicle_base_port=veh, system_id_offset=10,
+                         layout_ne_m=[(0, 0), (5, 0), (0, 5)], truth_log=str(log_path), profile="light")
+    with swarm:
+        assert [line.split(":")[0] for line in swarm.ready_lines[:3]] == [f"vehicle {i} ready" for i in range(3)]
+        assert f"system id 12, udp 127.0.0.1:{veh + 1} -> 127.0.0.1:{gcs + 1}" in swarm.ready_lines[1]
+        truth = swarm.truth()
+        assert [t.system_id for t in truth] == [11, 12, 13]
+        assert truth[1].pos_ned_m == (5.0, 0.0, 0.0) and truth[2].pos_ned_m == (0.0, 5.0, 0.0)
+        swarm.inject(12, "refuse_arming", reason="accelerometer not calibrated")
+        assert swarm.vehicle(12).faults == ("refuse_arming",) and swarm.vehicle(11).faults == ()
+        time.sleep(1.5)  # the log flushes at least every second
+        rows = list(csv.DictReader(log_path.open()))
+        assert {row["system_id"] for row in rows} == {"11", "12", "13"}
+        assert any(row["faults"] == "refuse_arming" and row["system_id"] == "12" for row in rows)
+        assert any("vehicle 12: fault refuse_arming" in line for line in swarm.log_lines)
+    assert swarm.returncode == 0
