@@ -118,12 +118,19 @@ class GroundStationApp(App[None]):
             scope, _, name = (button.id or "").partition("-")
             if scope not in ("fleet", "one", "mission", "formation"):
                 continue
-            reason = self.station.check(name, selected if scope == "one" else None)
+            reason = self._reason(name, selected if scope == "one" else None)
             button.disabled = reason is not None
             spec = BY_NAME.get(name)
             tooltip = reason or (spec.help if spec else "apply the formation in the boxes")
             if button.tooltip != tooltip:
                 button.tooltip = tooltip
+
+    def _reason(self, command: str, system_id: int | None = None) -> str | None:
+        """``Station.check``: None when ``command`` applies now, else why not."""
+        try:
+            return self.station.check(command, system_id)
+        except Exception as exc:  # noqa: BLE001 - an engine bug must not take the operator's screen down
+            return f"cannot tell ({exc!r})"
 
     @property
     def selected_id(self) -> int | None:
@@ -150,13 +157,13 @@ class GroundStationApp(App[None]):
     def action_command(self, name: str, selected: bool = False) -> None:
         """Key or button for command ``name``, for the whole fleet or the selected vehicle."""
         spec = BY_NAME[name]
-        if name == "mission_pause" and self.station.check("mission_resume") is None:
+        if name == "mission_pause" and self._reason("mission_resume") is None:
             spec = BY_NAME["mission_resume"]
         system_id = self.selected_id if selected else None
         if selected and system_id is None:
             self._refuse(spec.label, "no vehicle selected")
             return
-        reason = self.station.check(spec.name, system_id)
+        reason = self._reason(spec.name, system_id)
         if reason is not None:
             self._refuse(f"{spec.label} {self._target(system_id)}", reason)
             return
@@ -204,7 +211,7 @@ class GroundStationApp(App[None]):
         self._apply_formation(shape)
 
     def _apply_formation(self, shape: str | None = None) -> None:
-        reason = self.station.check("set_formation")
+        reason = self._reason("set_formation")
         if reason is not None:
             self._refuse("formation", reason)
             return
@@ -245,7 +252,7 @@ class GroundStationApp(App[None]):
             return
         screen = ConfirmScreen(
             "Vehicles are airborne. Quit?",
-            "Vehicles that can hold are switched to HOLD; the others keep doing what they do (land, RTL).",
+            "Every vehicle is switched to HOLD first and stays where it is.",
             confirm_key="y",
             confirm_label="Quit",
         )
@@ -253,7 +260,7 @@ class GroundStationApp(App[None]):
         async def done(confirmed: bool | None) -> None:
             if not confirmed:
                 return
-            if self.station.check("hold") is None:
+            if self._reason("hold") is None:
                 try:
                     await self.station.hold()
                 except GroundStationError as exc:

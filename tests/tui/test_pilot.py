@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
+from textual.widgets import Button
 
 from groundstation.core import make_formation
 from groundstation.mission.loader import parse_mission
@@ -20,6 +21,8 @@ from groundstation.station import Station
 from groundstation.tui import GroundStationApp
 from groundstation.tui.engine import EngineThread
 from groundstation.tui.fleet import FleetTable
+from groundstation.tui.screens import ConfirmScreen
+from groundstation.tui.status import StatusBar
 from sim_stub.api import Swarm
 from sim_stub.ports import free_port_blocks
 from sim_stub.truth import VehicleTruth
@@ -114,13 +117,29 @@ async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_
             await until("vehicle 4 killed", lambda truth: not truth[3].armed, 10)
             assert all(t.armed for t in swarm.truth()[:3])
 
+            await pilot.press("q")  # airborne: asks first
+            await pilot.pause(0.5)
+            assert isinstance(app.screen, ConfirmScreen) and app.is_running
+            await pilot.press("y")
+            await _until(lambda: not app.is_running, 15, "the TUI closed", station)
+        await until(
+            "the others hold", lambda truth: all(t.mode == "AUTO.LOITER" and t.armed for t in truth[:3]), 10
+        )
+
 
 async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm) -> None:
     with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
-            await pilot.press("c")
+            connect = app.query_one("#fleet-connect", Button)
+            await pilot.press("a")
+            await pilot.pause(0.3)
+            assert "not connected" in str(app.query_one(StatusBar).content)  # the key says why it did nothing
+            assert not connect.disabled
+            await pilot.click("#fleet-connect")
             await _until(lambda: station.check("arm") is None, 30, "connected", station)
+            await pilot.pause(0.5)
+            assert connect.disabled and connect.tooltip == "already connected"
             table = app.query_one(FleetTable)
             assert str(table.get_cell("3", "link")).startswith("ok")
             swarm.inject(3, "link_down")
