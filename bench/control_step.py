@@ -30,8 +30,9 @@ def _formation(n: int):
     return make_formation("triangle" if n == 6 else "square", n, 250.0)
 
 
-def bench_case(n: int, m: int, repeats: int) -> float:
-    """Median CPU seconds of one step for ``n`` vehicles among ``m`` obstacles (some vehicles inside their bands)."""
+def bench_case(n: int, m: int, repeats: int, free: bool = False) -> float:
+    """Median CPU seconds of one step for ``n`` vehicles among ``m`` obstacles: some vehicles inside the influence
+    bands, or with ``free`` none (obstacles moved 100 km away: the common case in flight)."""
     rng = np.random.default_rng(n * 100 + m)
     f = _formation(n)
     params = ControlParams.paper()
@@ -40,7 +41,8 @@ def bench_case(n: int, m: int, repeats: int) -> float:
     pos = slots + rng.normal(scale=30.0, size=(n, 2))
     vel = rng.normal(scale=10.0, size=(n, 2))
     span = np.ptp(slots, axis=0).max() + 500.0
-    obstacles = Obstacles(rng.uniform(-span / 2, span / 2, (m, 2)), np.full(m, 100.0), np.full(m, 300.0))
+    centers = rng.uniform(-span / 2, span / 2, (m, 2)) + (1e5 if free else 0.0)
+    obstacles = Obstacles(centers, np.full(m, 100.0), np.full(m, 300.0))
     dt = 0.01
     batch = 20
     samples = np.empty(max(repeats // batch, 5))
@@ -59,7 +61,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2000)
     args = parser.parse_args()
     results = [
-        {"n": n, "obstacles": m, "median_us": round(bench_case(n, m, args.repeats) * 1e6, 2)}
+        {
+            "n": n,
+            "obstacles": m,
+            "median_us": round(bench_case(n, m, args.repeats) * 1e6, 2),
+            "free_median_us": round(bench_case(n, m, args.repeats, free=True) * 1e6, 2),
+        }
         for n in SIZES
         for m in OBSTACLE_COUNTS
     ]
@@ -68,10 +75,12 @@ def main() -> None:
     if args.json:
         print(json.dumps(summary))
         return
-    print(f"{'n':>5} {'obstacles':>9} {'median us':>10}")
+    print(f"{'n':>5} {'obstacles':>9} {'in bands us':>12} {'free us':>8}")
     for r in results:
-        print(f"{r['n']:>5} {r['obstacles']:>9} {r['median_us']:>10.1f}")
-    print(f"paper scenario (n=6, 3 obstacles, 43000 steps): {summary['paper_scenario_43000_steps_s']} s")
+        print(f"{r['n']:>5} {r['obstacles']:>9} {r['median_us']:>12.1f} {r['free_median_us']:>8.1f}")
+    print(
+        f"paper scenario (n=6, 3 obstacles, 43000 steps, all in bands): {summary['paper_scenario_43000_steps_s']} s"
+    )
 
 
 if __name__ == "__main__":

@@ -105,7 +105,7 @@ def as_complex(vec_ne: np.ndarray) -> np.ndarray:
     if type(vec_ne) is np.ndarray and vec_ne.dtype == np.float64:
         try:
             return vec_ne.view(np.complex128)[:, 0]
-        except ValueError:  # not contiguous in its last axis
+        except (ValueError, IndexError):  # not contiguous in its last axis, or not (n, 2)
             pass
     a = np.asarray(vec_ne, dtype=np.float64)
     return a[..., 0] + 1j * a[..., 1]
@@ -146,23 +146,31 @@ def obstacle_weights_c(z: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray,
     return d, dist, band_weights(dist, obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m)
 
 
-def obstacle_sum_c(z: np.ndarray, obstacles: Obstacles) -> np.ndarray:
-    """(n,) complex ``sum_m d_m w_m`` (the total repulsion divided by beta1) for positions ``z`` (n,) complex.
+def obstacle_sum_c(z: np.ndarray, obstacles: Obstacles) -> np.ndarray | None:
+    """(n,) complex ``sum_m d_m w_m`` (the total repulsion divided by beta1) for positions ``z`` (n,) complex, or
+    None when no vehicle is inside an influence radius (the common case, two extra numpy calls to find out).
 
     Large problems evaluate only the vehicle-obstacle pairs inside the influence radius."""
     n, m = z.shape[0], len(obstacles)
-    if n * m <= 256:
-        d, _, w = obstacle_weights_c(z, obstacles)
-        return np.add.reduce(d * w, axis=1)
     d = z[:, None] - obstacles.centers_c
-    ii, jj = np.nonzero(np.abs(d) < obstacles.influence_radius_m)
+    dist = np.abs(d)
+    if n * m <= 256:
+        if np.minimum.reduce(dist - obstacles.influence_radius_m, axis=None) >= 0.0:
+            return None
+        w = band_weights(
+            np.maximum(dist, 1e-12), obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m
+        )
+        return np.add.reduce(d * w, axis=1)
+    ii, jj = np.nonzero(dist < obstacles.influence_radius_m)
     if ii.size == 0:
-        return np.zeros(n, dtype=complex)
-    d = d[ii, jj]
-    dist = np.maximum(np.abs(d), 1e-12)
-    f = d * band_weights(
-        dist, obstacles.collision_radius_m[jj], obstacles.band_m[jj], obstacles.min_gap_m[jj]
+        return None
+    w = band_weights(
+        np.maximum(dist[ii, jj], 1e-12),
+        obstacles.collision_radius_m[jj],
+        obstacles.band_m[jj],
+        obstacles.min_gap_m[jj],
     )
+    f = d[ii, jj] * w
     return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
 
 

@@ -232,10 +232,10 @@ def control_accel(
     z = as_complex(pos_ne_m)
     extra = None
     if len(obstacles):
-        if (
-            plan.obstacle_gain is not None
-        ):  # fixed-sense rotation active wherever the repulsion is: one multiply
-            extra = obstacle_sum_c(z, obstacles) * plan.obstacle_gain
+        if plan.obstacle_gain is not None:  # fixed-sense rotation, active wherever the repulsion is
+            extra = obstacle_sum_c(z, obstacles)
+            if extra is not None:
+                extra = extra * plan.obstacle_gain  # repulsion and rotation in one multiply
         else:
             d, dist, w = obstacle_weights_c(z, obstacles)
             forces = params.beta1 * d * w
