@@ -55,6 +55,18 @@ def bench_case(n: int, m: int, repeats: int, free: bool = False) -> float:
     return float(np.median(samples))
 
 
+def numpy_call_cost(repeats: int = 20000) -> float:
+    """Median CPU seconds of one tiny numpy call (``np.abs`` of 4 complex numbers): the machine's unit of cost."""
+    z = np.ones(4, dtype=complex)
+    samples = np.empty(20)
+    for k in range(samples.size):
+        t0 = time.thread_time()
+        for _ in range(repeats // 20):
+            np.abs(z)
+        samples[k] = (time.thread_time() - t0) / (repeats // 20)
+    return float(np.median(samples))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -71,7 +83,11 @@ def main() -> None:
         for m in OBSTACLE_COUNTS
     ]
     paper = next(r for r in results if r["n"] == 6 and r["obstacles"] == 3)
-    summary = {"steps": results, "paper_scenario_43000_steps_s": round(paper["median_us"] * 43000 / 1e6, 3)}
+    summary = {
+        "steps": results,
+        "paper_scenario_43000_steps_s": round(paper["median_us"] * 43000 / 1e6, 3),
+        "numpy_call_us": round(numpy_call_cost() * 1e6, 3),
+    }
     if args.json:
         print(json.dumps(summary))
         return
@@ -81,6 +97,7 @@ def main() -> None:
     print(
         f"paper scenario (n=6, 3 obstacles, 43000 steps, all in bands): {summary['paper_scenario_43000_steps_s']} s"
     )
+    print(f"one tiny numpy call on this machine: {summary['numpy_call_us']} us")
 
 
 if __name__ == "__main__":
