@@ -14,7 +14,7 @@ from groundstation.state import (
     VehicleSnapshot,
 )
 
-ROLES = (Role.LEADER, Role.LEADER, Role.FOLLOWER, Role.FOLLOWER)
+ROLES = (Role.LEADER, Role.LEADER, Role.LEADER, Role.FOLLOWER)
 
 
 @pytest.fixture

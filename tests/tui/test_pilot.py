@@ -146,3 +146,22 @@ async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm) -> None:
             row3_lost = lambda: str(table.get_cell("3", "link")).startswith("lost")
             await _until(row3_lost, 15, "row 3 lost", station)
             assert str(table.get_cell("2", "link")).startswith("ok")
+
+
+async def test_mission_runs_pauses_and_aborts_from_the_keys(swarm: Swarm) -> None:
+    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+        app = GroundStationApp(station)
+        async with app.run_test(size=(100, 30)) as pilot:
+            await pilot.press("c")
+            await _until(lambda: station.check("mission_run") is None, 30, "mission can run", station)
+            await pilot.press("m")
+            climbing = lambda: min(t.altitude_m for t in swarm.truth()) > 2.0
+            await _until(climbing, 45, "the mission took off (truth)", station)
+            await pilot.press("p")
+            await _until(lambda: station.snapshot().mission_state == "paused", 10, "paused", station)
+            await pilot.pause(0.5)
+            assert "mission paused" in str(app.query_one(StatusBar).content)
+            await pilot.press("x")
+            holding = lambda: all(t.mode == "AUTO.LOITER" and not t.landed for t in swarm.truth())
+            await _until(holding, 15, "all vehicles hold in the air (truth)", station)
+            assert station.snapshot().mission_state == "aborted"
