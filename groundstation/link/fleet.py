@@ -27,7 +27,13 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
-from groundstation.link.telemetry import NO_HEALTH_REPORT, VehicleCache, VehicleTelemetry, start_streams
+from groundstation.link.telemetry import (
+    NO_HEALTH_REPORT,
+    VehicleCache,
+    VehicleTelemetry,
+    convert_positions,
+    start_streams,
+)
 from groundstation.link.urls import ConnectionUrl, check_port_free, parse_connection
 from groundstation.state import Event
 
@@ -225,6 +231,9 @@ class FleetLink:
         return self._vehicle(system_id).cache.snapshot()
 
     def all_telemetry(self) -> dict[int, VehicleTelemetry]:
+        """The latest cached values of every vehicle, by system id (positions converted in one batch)."""
+        if self._origin is not None:
+            convert_positions([v.cache for v in self._vehicles.values()], self._origin)
         return {sid: v.cache.snapshot() for sid, v in self._vehicles.items()}
 
     async def wait_until(

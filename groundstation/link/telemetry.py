@@ -125,11 +125,20 @@ class VehicleCache:
         return None
 
     def _position_ned_m(self) -> np.ndarray | None:
-        if self._pos_ned_m is None and self.geodetic is not None and self.origin is not None:
-            ned = np.asarray(geodetic_to_ned(*self.geodetic, self.origin), dtype=float)
-            ned.flags.writeable = False
-            self._pos_ned_m = ned
+        if self.needs_conversion():
+            assert self.geodetic is not None and self.origin is not None
+            self.set_position_ned(geodetic_to_ned(*self.geodetic, self.origin))
         return self._pos_ned_m
+
+    def needs_conversion(self) -> bool:
+        """A new geodetic position awaits its conversion into the common frame."""
+        return self._pos_ned_m is None and self.geodetic is not None and self.origin is not None
+
+    def set_position_ned(self, pos_ned_m: np.ndarray) -> None:
+        """Store the (3,) common-frame conversion of the current geodetic position."""
+        ned = np.array(pos_ned_m, dtype=float)
+        ned.flags.writeable = False
+        self._pos_ned_m = ned
 
     # -- stores: one per stream, each called with the newest item --------------------------------------------
 
@@ -184,6 +193,16 @@ class VehicleCache:
 
     def store_status_text(self, item: StatusText) -> None:
         self.status_texts.append((self._clock(), int(item.type), item.text))
+
+
+def convert_positions(caches: list[VehicleCache], origin: GeodeticOrigin) -> None:
+    """Convert every pending geodetic position in one vectorised call (pymap3d costs ~0.1 ms per call)."""
+    pending = [cache for cache in caches if cache.needs_conversion()]
+    if len(pending) < 2:
+        return  # snapshot() converts a single one itself
+    lat_deg, lon_deg, alt_m = np.array([cache.geodetic for cache in pending]).T
+    for cache, pos_ned_m in zip(pending, geodetic_to_ned(lat_deg, lon_deg, alt_m, origin)):
+        cache.set_position_ned(pos_ned_m)
 
 
 def start_streams(

@@ -93,8 +93,9 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
             await fleet.connect(timeout_s=10, require_healthy=True)
             assert sorted(fleet.all_telemetry()) == [11, 12, 13, 14]
             for _ in range(5):  # positions stay each vehicle's own while the stranger streams
+                fleet_now = fleet.all_telemetry()
                 for truth in swarm.truth():
-                    telemetry = fleet.telemetry(truth.system_id)
+                    telemetry = fleet_now[truth.system_id]
                     assert telemetry.pos_ned_m is not None
                     error_m = np.linalg.norm(telemetry.pos_ned_m - np.array(truth.pos_ned_m))
                     assert error_m < 0.5, (
