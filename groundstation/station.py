@@ -84,6 +84,7 @@ class Station:
         self._watchdog.enabled = False
         self._tasks: set[asyncio.Task[Any]] = set()
         self._formation_active = False
+        self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self._stall_pending: float | None = None  # clock() of a watchdog stop not yet reported by the loop
         self._runner = MissionRunner(self, mission)
@@ -367,9 +368,7 @@ class Station:
         self._refuse_unless(command, system_id)
         if system_id is None or system_id in self._leaders:
             if self._formation_active:
-                self._streaming.clear()
-                self._formation_active = False
-                self._watchdog.enabled = False
+                self._formation_off(f"operator {command}")
                 await self._runner.cancel(f"operator {command}")
             if system_id is not None:
                 await self._hold_all(exclude=system_id, reason=f"leader {system_id} left the formation ({command})")
@@ -387,9 +386,7 @@ class Station:
 
     async def _stop_streaming_into_hold(self, reason: str) -> None:
         """Formation off; every vehicle that is in OFFBOARD goes to HOLD. Never leaves stale setpoints."""
-        self._formation_active = False
-        self._watchdog.enabled = False
-        streaming, self._streaming = self._streaming, set()
+        streaming = self._formation_off(reason)
         ids = [i for i in self._ids if i in streaming or self._telemetry.get(i, None) is not None
                and self._telemetry[i].flight_mode == "OFFBOARD"]  # fmt: skip
         if not ids:
@@ -477,8 +474,17 @@ class Station:
             self._streaming.discard(sid)
             self._spawn(self.link.land(sid), f"land vehicle {sid}")
         elif action.kind == "hold_all" and self._formation_active:
-            self._formation_active = False  # no more setpoints from the next tick on
+            self._formation_off(action.text)  # no more setpoints from the next tick on
             self._spawn(self._failsafe_hold_all(action.text), "hold all")
+
+    def _formation_off(self, reason: str) -> set[int]:
+        """No more formation setpoints from now on; returns who was streaming. ``reason`` ends a mission step."""
+        if self._formation_active:
+            self._formation_off_reason = reason
+        self._formation_active = False
+        self._watchdog.enabled = False
+        streaming, self._streaming = self._streaming | set(), set()
+        return streaming
 
     async def _failsafe_hold_all(self, reason: str) -> None:
         await self._runner.cancel(reason, state="failed")
@@ -493,13 +499,11 @@ class Station:
     def _report_stall(self, now: float) -> None:
         since = self._stall_pending or now
         self._stall_pending = None
+        text = f"control loop stalled {now - since:.2f} s: all vehicles were commanded to hold"
         if self._formation_active:
-            self._formation_active = False
-            self._watchdog.enabled = False
-            self._streaming.clear()
-            self._spawn(self._runner.cancel("control loop stalled", state="failed"), "stop mission")
-        self._emit("failsafe", f"control loop stalled {now - since:.2f} s: all vehicles were commanded to hold",
-                   level="error")  # fmt: skip
+            self._formation_off(text)
+            self._spawn(self._runner.cancel(text, state="failed"), "stop mission")
+        self._emit("failsafe", text, level="error")
 
     # -- mission runner hooks ------------------------------------------------------------------------------
 
@@ -537,7 +541,7 @@ class Station:
         """Until mission time passes the end of step ``index`` (mission time runs only while not paused)."""
         while not self._guidance.step_done(index):
             if not self._formation_active and state() in ("running", "paused"):
-                raise CommandRefused("the formation stopped", command="mission")
+                raise GroundStationError(self._formation_off_reason)
             await asyncio.sleep(self._loop.period_s)
 
     async def mission_land(self, *, rtl: bool, timeout_s: float) -> None:

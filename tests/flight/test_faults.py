@@ -1,0 +1,142 @@
+"""Faults in flight, through the real MAVSDK client against sim_stub; judged on the emulator's truth."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import numpy as np
+
+from groundstation.mission.schema import GotoStep
+from sim_stub import FaultSpec
+from tests.flight.harness import Flight, mission
+
+HOLD = "AUTO.LOITER"  # PX4's HOLD mode
+
+
+def events(flight: Flight, kind: str = "failsafe") -> list[str]:
+    return [e.text for e in flight.station.snapshot().events if e.kind == kind]
+
+
+async def wait_event(flight: Flight, needle: str, timeout_s: float = 8.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = [e.text for e in flight.station.snapshot().events if needle in e.text]
+        if found:
+            return found[0]
+        assert time.monotonic() < deadline, f"no event with {needle!r}; events: {events(flight, 'failsafe')}"
+        await asyncio.sleep(0.05)
+
+
+def speed(truth) -> float:
+    return float(np.hypot(*truth.vel_ned_mps[:2]))
+
+
+async def test_demo_completes_with_20_percent_loss_and_100_ms_latency_on_every_link() -> None:
+    demo = mission("demo.yaml")
+    faults = [FaultSpec(0, "packet_loss", {"up_pct": 20, "down_pct": 20}), FaultSpec(0, "latency", {"latency_ms": 100})]
+    async with Flight(demo, faults=faults) as flight:
+        await flight.station.run_mission()
+        result = await flight.station.wait_mission()
+        end = flight.truth()
+    assert result.ok, result
+    assert flight.min_pair_distance_m() >= demo.limits.min_separation_m
+    assert flight.min_obstacle_clearance_m() > 0.0
+    assert all(t.landed and not t.armed for t in end), end
+
+
+async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_returns() -> None:
+    survey = mission("survey-line.yaml")
+    async with Flight(survey) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await asyncio.sleep(1.0)
+        flight.swarm.inject(4, "link_down")
+        assert "dropped from the formation, the others go on" in await wait_event(flight, "vehicle 4 stale")
+        truth = await flight.wait_truth(lambda tr: tr[3].mode == HOLD, "vehicle 4 in hold (offboard loss)")
+        assert all(t.mode == "OFFBOARD" and speed(t) > 1.0 for t in truth[:3]), truth  # the others go on
+        flight.swarm.inject(4, "link_up")
+        await wait_event(flight, "vehicle 4 link back: commanded to hold")
+        result = await flight.station.wait_mission()
+        end = flight.truth()
+    assert result.ok, result
+    final_north = [t.pos_ned_m[0] for t in end[:3]]
+    assert max(final_north) < 3.0  # the three flew the whole survey back to the south edge
+    assert end[3].pos_ned_m[0] > 3.0 and end[3].pos_ned_m[1] < -5.0  # vehicle 4 stayed where it was left
+    assert all(t.landed and not t.armed for t in end), end
+
+
+async def test_a_leader_whose_link_drops_makes_everyone_hold() -> None:
+    survey = mission("survey-line.yaml")
+    async with Flight(survey) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await asyncio.sleep(1.0)
+        flight.swarm.inject(1, "link_down")
+        assert "all vehicles hold" in await wait_event(flight, "vehicle 1 stale")
+        truth = await flight.wait_truth(lambda tr: all(t.mode == HOLD for t in tr), "everyone in hold", 6.0)
+        result = await flight.station.wait_mission()
+        await flight.wait_truth(lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "everyone at rest", 6.0)
+    assert not result.ok and result.state == "failed" and "leader lost" in result.reason
+    assert all(not t.landed for t in truth)
+
+
+async def test_a_stalled_control_loop_stops_every_vehicle() -> None:
+    """Block the station's own event loop (as a hung callback would): the watchdog thread must stop everyone."""
+    survey = mission("survey-line.yaml")
+    async with Flight(survey) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await flight.wait_truth(lambda tr: all(speed(t) > 2.5 for t in tr), "cruise speed")
+        samples: list[tuple[float, list]] = []
+        stop = threading.Event()
+
+        def sample() -> None:  # the event loop is blocked: truth is read from a thread
+            while not stop.is_set():
+                samples.append((time.monotonic(), flight.swarm.truth()))
+                time.sleep(0.02)
+
+        sampler = threading.Thread(target=sample)
+        sampler.start()
+        stalled_at = time.monotonic()
+        time.sleep(2.0)  # the stall
+        stop.set()
+        sampler.join()
+        await wait_event(flight, "control loop stalled")
+        result = await flight.station.wait_mission()
+    cruise = max(speed(t) for t in samples[0][1])
+    braking_s = cruise / survey.limits.max_accel_mps2  # the emulator brakes at MPC_ACC_HOR = 3 m/s^2
+    at_half_s = next(tr for ts, tr in samples if ts >= stalled_at + 0.5)
+    assert all(t.mode == HOLD for t in at_half_s), at_half_s  # commanded to stop within 0.5 s of the stall
+    assert all(speed(t) < cruise - 0.5 for t in at_half_s), at_half_s  # and already braking
+    braked = [tr for ts, tr in samples if stalled_at + 0.5 <= ts <= stalled_at + 0.5 + braking_s + 0.3]
+    slowest = [min(speed(tr[k]) for tr in braked) for k in range(len(survey.fleet))]
+    assert max(slowest) < 0.3, slowest  # then at rest after braking (HOLD then returns to its hold point)
+    assert result.state == "failed" and "stalled" in result.reason
+
+
+async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
+    survey = mission("survey-line.yaml")
+    refuse = FaultSpec(3, "refuse_arming", {"reason": "accelerometer not calibrated"})
+    async with Flight(survey, faults=[refuse]) as flight:
+        await flight.station.run_mission()
+        result = await flight.station.wait_mission()
+        await asyncio.sleep(1.5)  # disarm confirmations arrive with the 1 Hz heartbeat
+        end = flight.truth()
+    assert result.state == "failed" and "vehicle 3" in result.reason and "Arming denied" in result.reason, result
+    assert all(t.landed and not t.armed for t in end), end
+
+
+async def test_the_station_holds_before_the_geofence() -> None:
+    corridor = mission("geofence-corridor.yaml")
+    steps = [*corridor.steps[:2], GotoStep(waypoints_ne_m=[(45.0, 2.5)], speed_mps=3.0)]  # out through the end
+    fence_north_m = max(n for n, _ in corridor.geofence.polygon_ned_m)
+    async with Flight(corridor.model_copy(update={"steps": steps})) as flight:
+        await flight.station.run_mission()
+        result = await flight.station.wait_mission()
+        end = await flight.wait_truth(lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "at rest", 6.0)
+        furthest_north_m = max(s.pos_ne_m[:, 0].max() for s in flight.samples)
+    assert result.state == "failed" and "geofence" in result.reason, result
+    assert all(t.mode == HOLD and not t.landed for t in end), end
+    assert furthest_north_m < fence_north_m - 0.5
