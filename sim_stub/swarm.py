@@ -21,6 +21,7 @@ from sim_stub.geo import Geodetic, local_frame, ned_to_geodetic
 from sim_stub.telemetry import Telemetry
 from sim_stub.truth import TruthLog, VehicleTruth
 from sim_stub.vehicle import Report, Vehicle
+from sim_stub.wire import Framer, Outbox
 
 log = logging.getLogger("sim_stub")
 
@@ -123,12 +124,14 @@ class SwarmEngine:
                                                 np.ones(n, dtype=bool))
         self.vehicles: list[Vehicle] = []
         self.telemetry: list[Telemetry] = []
-        self._mav: list[mavlink.MAVLink] = []
+        self._framers: list[Framer] = []
+        self._outboxes: list[Outbox] = []
         self._parsers: list[mavlink.MAVLink] = []
         now = self.now_s()
         for i in range(n):
             sysid = config.system_id_offset + i + 1
-            self._mav.append(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1))
+            self._framers.append(Framer(sysid, 1))
+            self._outboxes.append(Outbox())
             parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
             parser.robust_parsing = True
             self._parsers.append(parser)
@@ -143,6 +146,7 @@ class SwarmEngine:
         self._remote = [("127.0.0.1", config.gcs_base_port + i) for i in range(n)]
         self._transports: list[asyncio.DatagramTransport] = []
         self._reboot_until: list[float | None] = [None] * n
+        self._origins_m = np.array([v.frame.origin_common_m for v in self.vehicles])  # (N, 3) local origins
         self._truth_log = TruthLog(config.truth_log) if config.truth_log else None
         self._next_truth_log_s = 0.0
         self._lateness_ms: deque[float] = deque(maxlen=20000)
@@ -203,14 +207,17 @@ class SwarmEngine:
             self._truth_log = None
 
     def _sender(self, i: int) -> Callable[[mavlink.MAVLink_message], None]:
-        mav = self._mav[i]
+        frame, add = self._framers[i].frame, self._outboxes[i].add
 
         def send(msg: mavlink.MAVLink_message) -> None:
-            data = msg.pack(mav)
-            mav.seq = (mav.seq + 1) & 0xFF
-            self._transmit(i, data)
+            add(frame(msg))
 
         return send
+
+    def _flush(self, i: int) -> None:
+        """Send vehicle i's queued frames, batched into datagrams as PX4 does."""
+        for datagram in self._outboxes[i].take():
+            self._transmit(i, datagram)
 
     def _transmit(self, i: int, data: bytes) -> None:
         faults = self.link[i]
@@ -261,6 +268,7 @@ class SwarmEngine:
                 continue
             self.received += 1
             vehicle.handle(msg, now)
+        self._flush(i)
         if vehicle.reboot_requested:
             self.reboot(vehicle.system_id, 3.0)
 
@@ -308,14 +316,12 @@ class SwarmEngine:
         self._state = state
         roll, pitch = kinematics.attitude_rad(state)
         lat, lon, alt = ned_to_geodetic(state.pos_ned_m, self.config.home)
-        for i, vehicle in enumerate(self.vehicles):
-            pos_local = state.pos_ned_m[i] - vehicle.frame.origin_common_m
-            vel = state.vel_ned_mps[i]
-            yaw = float(state.yaw_rad[i])
-            report = Report((float(pos_local[0]), float(pos_local[1]), float(pos_local[2])),
-                            (float(vel[0]), float(vel[1]), float(vel[2])), float(lat[i]), float(lon[i]),
-                            float(alt[i]), float(roll[i]), float(pitch[i]), yaw)
-            vehicle.observe(pos_local, vel, yaw, bool(state.on_ground[i]), report)
+        pos_local = state.pos_ned_m - self._origins_m
+        rows = zip(pos_local.tolist(), state.vel_ned_mps.tolist(), lat.tolist(), lon.tolist(), alt.tolist(),
+                   roll.tolist(), pitch.tolist(), state.yaw_rad.tolist(), state.on_ground.tolist())
+        for i, (vehicle, (p, v, la, lo, al, ro, pi, yaw, ground)) in enumerate(zip(self.vehicles, rows)):
+            vehicle.observe(pos_local[i], state.vel_ned_mps[i], yaw, ground,
+                            Report(tuple(p), tuple(v), la, lo, al, ro, pi, yaw))
             drain = FLIGHT_DRAIN_PER_S if motors[i] else IDLE_DRAIN_PER_S
             vehicle.battery_remaining = max(0.0, vehicle.battery_remaining - drain * dt_s)
             until = self._reboot_until[i]
@@ -324,6 +330,7 @@ class SwarmEngine:
                     self._finish_reboot(i, now_s)
                 continue
             self.telemetry[i].tick(now_s)
+            self._flush(i)
         self.ticks += 1
         if self._truth_log and now_s >= self._next_truth_log_s:
             self._next_truth_log_s = now_s + 1.0 / self.config.truth_log_hz
@@ -352,6 +359,7 @@ class SwarmEngine:
         self._reboot_until[i] = None
         vehicle = self.vehicles[i]
         vehicle.frame = local_frame(self._state.pos_ned_m[i], self.config.home)
+        self._origins_m[i] = vehicle.frame.origin_common_m
         vehicle.reset(now_s, self.config.gps_lock_delay_s)
         self.telemetry[i].restart(now_s)
         self._log(vehicle.system_id, "booted")

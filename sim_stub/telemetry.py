@@ -176,8 +176,11 @@ class Telemetry:
     def restart(self, now_s: float) -> None:
         """Back to the profile's default rates (boot), phase-shifted per vehicle to spread the load."""
         self._interval_s = {msg_id: 1.0 / hz for msg_id, hz in self._defaults.items()}
-        phase = (self._vehicle.system_id * 0.0037) % 0.02
-        self._due_s = {msg_id: now_s + phase for msg_id in self._interval_s}
+        # Spread each stream's phase over its interval (golden-ratio sequence over vehicles and streams),
+        # so that every physics tick carries about the same load.
+        sid = self._vehicle.system_id
+        self._due_s = {msg_id: now_s + interval * ((sid * 0.618034 + k * 0.381966) % 1.0)
+                       for k, (msg_id, interval) in enumerate(self._interval_s.items())}
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
         """SET_MESSAGE_INTERVAL: -1 stops, 0 restores the default, > 0 sets the interval."""
