@@ -1,14 +1,15 @@
-"""Loop-side cost of FleetLink.send_velocity_ned_nowait, with all links up and with one link down.
+"""Loop-side cost of the fleet link's per-tick calls, with all links up and with one link down.
 
 Usage: python bench/link_setpoints.py [--json] [--seconds S] [--rate-hz R] [--vehicles N] [--telemetry-hz T]
-An emulated swarm runs in a child process (`python -m sim_stub`); a 50 Hz loop sends velocity setpoints to every
-vehicle. Phase "down" takes vehicle 2's link down and keeps 8 commands to it in flight (each waits for MAVSDK's
-2 s timeout on an executor thread: pitfall 7). Printed per phase: call time of send_velocity_ned_nowait (us),
-setpoint age just before the next send (ms: about one period unless a setpoint waited), setpoints the healthy
-vehicles received per second (MAVSDK also resends the last one at 20 Hz on its own), position updates per
-second seen in the link's telemetry, and the time to connect until healthy.
-Target in both phases: call p99 < 100 us; healthy setpoint age p99 < 2 periods (40 ms at 50 Hz), i.e. no
-setpoint of a healthy vehicle waits behind the dead one.
+An emulated swarm runs in a child process (`python -m sim_stub`); a 50 Hz loop reads all_telemetry() and
+sends a velocity setpoint to every vehicle. Phase "down" takes vehicle 2's link down and keeps 8 commands to
+it in flight (each holds an executor thread for MAVSDK's 2 s timeout: pitfall 7). Printed per phase:
+- call time of send_velocity_ned_nowait and all_telemetry (us): what the control loop pays;
+- handover (ms) of the healthy vehicles: from the nowait call until MAVSDK accepted the setpoint;
+- setpoints the healthy vehicles received per second (MAVSDK also resends the last one at 20 Hz);
+- position updates per second seen in the link's telemetry; and the time to connect until healthy.
+Target: nowait call p99 < 100 us and healthy handover p99 < 10 ms in both phases, i.e. no setpoint of a
+healthy vehicle waits behind the dead one.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import time
 
 import numpy as np
@@ -45,17 +47,24 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
     ]
     received_before = {t.system_id: t.setpoints_received for t in swarm.truth()}
     calls_s: list[float] = []
-    ages_s: list[float] = []
+    handovers_s: list[float] = []
+    sent_at = {sid: math.nan for sid in ids}
     position_times = {sid: set() for sid in healthy}  # distinct arrival times seen (sampled at the loop rate)
+    reads_s: list[float] = []
     loop = asyncio.get_running_loop()
     period = 1.0 / rate_hz
     start = next_tick = loop.time()
-    while (now := loop.time()) < start + seconds:
-        ages_s += [fleet.setpoint_age_s(sid) for sid in healthy] if now > start + 0.5 else []
+    while loop.time() < start + seconds:
+        for sid in healthy:  # accepted at (now - age): the previous call's handover
+            handovers_s.append(time.monotonic() - fleet.setpoint_age_s(sid) - sent_at[sid])
+        t0 = time.perf_counter()
+        telemetry = fleet.all_telemetry()
+        reads_s.append(time.perf_counter() - t0)
         for sid in healthy:
-            position_times[sid].add(fleet.telemetry(sid).position_time_s)
+            position_times[sid].add(telemetry[sid].position_time_s)
         for k, sid in enumerate(ids):
             t0 = time.perf_counter()
+            sent_at[sid] = time.monotonic()
             fleet.send_velocity_ned_nowait(sid, (0.0, 0.0, 0.0), 90.0 * k)
             calls_s.append(time.perf_counter() - t0)
         next_tick += period
@@ -67,7 +76,8 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
         task.cancel()
     await asyncio.gather(*slow, return_exceptions=True)
     calls_us = np.array(calls_s) * 1e6
-    ages_ms = np.array(ages_s) * 1e3
+    reads_us = np.array(reads_s) * 1e6
+    handovers_ms = np.array([h for h in handovers_s if not math.isnan(h)]) * 1e3
     rates = [(received_after[sid] - received_before[sid]) / elapsed for sid in healthy]
     return {
         "phase": "one link down, 8 slow commands" if down else "all links up",
@@ -75,9 +85,11 @@ async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz:
         "call_p50_us": float(np.percentile(calls_us, 50)),
         "call_p99_us": float(np.percentile(calls_us, 99)),
         "call_max_us": float(calls_us.max()),
-        "healthy_age_p50_ms": float(np.percentile(ages_ms, 50)),
-        "healthy_age_p99_ms": float(np.percentile(ages_ms, 99)),
-        "healthy_age_max_ms": float(ages_ms.max()),
+        "all_telemetry_p50_us": float(np.percentile(reads_us, 50)),
+        "all_telemetry_p99_us": float(np.percentile(reads_us, 99)),
+        "healthy_handover_p50_ms": float(np.percentile(handovers_ms, 50)),
+        "healthy_handover_p99_ms": float(np.percentile(handovers_ms, 99)),
+        "healthy_handover_max_ms": float(handovers_ms.max()),
         "healthy_received_hz_min": float(min(rates)),
         "healthy_position_updates_hz_min": min(len(times) for times in position_times.values()) / elapsed,
     }
@@ -120,11 +132,15 @@ def main() -> None:
     print(f"connect + healthy ({args.vehicles} vehicles): {results[0]['connect_healthy_s']:.2f} s")
     for r in results:
         print(
-            f"{r['phase']}: {r['calls']} calls; send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, "
-            f"p99 {r['call_p99_us']:.1f} us, max {r['call_max_us']:.1f} us; healthy vehicles: setpoint age "
-            f"p50 {r['healthy_age_p50_ms']:.1f} ms, p99 {r['healthy_age_p99_ms']:.1f} ms, "
-            f"max {r['healthy_age_max_ms']:.1f} ms, setpoints received >= {r['healthy_received_hz_min']:.1f}/s, "
-            f"positions >= {r['healthy_position_updates_hz_min']:.1f}/s"
+            f"{r['phase']}: {r['calls']} calls\n"
+            f"  send_velocity_ned_nowait p50 {r['call_p50_us']:.1f} us, p99 {r['call_p99_us']:.1f} us, "
+            f"max {r['call_max_us']:.1f} us\n"
+            f"  all_telemetry p50 {r['all_telemetry_p50_us']:.0f} us, "
+            f"p99 {r['all_telemetry_p99_us']:.0f} us\n"
+            f"  healthy handover p50 {r['healthy_handover_p50_ms']:.2f} ms, "
+            f"p99 {r['healthy_handover_p99_ms']:.2f} ms, max {r['healthy_handover_max_ms']:.2f} ms\n"
+            f"  healthy vehicles received >= {r['healthy_received_hz_min']:.1f} setpoints/s, "
+            f"link saw >= {r['healthy_position_updates_hz_min']:.1f} positions/s"
         )
 
 
