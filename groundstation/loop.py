@@ -100,6 +100,13 @@ class FixedRateLoop:
         self._compute_s.append(compute_s)
         self._lateness_max_s = max(self._lateness_max_s, lateness_s)
 
+    def reset_statistics(self) -> None:
+        """Start a fresh measurement window (ticks, overruns, lateness, compute time)."""
+        self._lateness_s.clear()
+        self._compute_s.clear()
+        self._lateness_max_s = 0.0
+        self._ticks = self._overruns = 0
+
     def statistics(self) -> LoopStatistics:
         """Ticks, overruns, lateness p50/p99 over the recent history and max since start, compute time."""
         if not self._ticks:

@@ -159,6 +159,10 @@ class Station:
         return replace(self._snapshot, events=tuple(self._events), loop=self._loop.statistics(),
                        mission_step=self._runner.step_text, mission_state=self._runner.state)  # fmt: skip
 
+    def reset_statistics(self) -> None:
+        """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
+        self._loop.reset_statistics()
+
     def check(self, command: str, system_id: int | None = None) -> str | None:
         """None when ``command`` applies now, else the reason it does not."""
         if command not in COMMANDS:

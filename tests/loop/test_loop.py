@@ -66,6 +66,17 @@ def test_a_slow_tick_skips_missed_deadlines_and_counts_overruns() -> None:
     assert stats.lateness_max_s == pytest.approx(0.0)
 
 
+def test_reset_statistics_starts_a_fresh_window() -> None:
+    clock = FakeClock()
+    loop = FixedRateLoop(lambda t: None, rate_hz=10, clock=clock, sleep=clock.sleep)
+    run_ticks(loop, 5, lambda t: setattr(clock, "now", clock.now + (0.25 if t.index == 2 else 0.0)))
+    assert loop.statistics().overruns == 2
+    loop.reset_statistics()
+    run_ticks(loop, 3, lambda t: None)
+    stats = loop.statistics()
+    assert stats.ticks == 3 and stats.overruns == 0 and stats.compute_max_s == 0.0
+
+
 def test_rate_outside_5_to_50_hz_is_refused() -> None:
     with pytest.raises(ValueError, match="5-50 Hz"):
         FixedRateLoop(lambda t: None, rate_hz=100)
