@@ -21,23 +21,23 @@ KIND_STYLE = {
 
 
 def status_text(snap: StationSnapshot, message: Text | str = "") -> Text:
-    """Two lines: loop rate and lateness, formation, mission step, minimum separation; then ``message``."""
+    """Two lines: mission step and formation; then loop rate and lateness, minimum separation and ``message``."""
     loop = snap.loop
     out = Text(no_wrap=True, overflow="ellipsis")
-    out.append(f"loop {loop.rate_hz:.1f} Hz p99 late {loop.lateness_p99_s * 1e3:.1f} ms", style="bold")
+    mission = snap.mission_state if not snap.mission_step else f"{snap.mission_state}: {snap.mission_step}"
+    out.append(f"mission {mission}", style="bold")
+    shape = f"{snap.formation} {snap.spacing_m:.3g} m {snap.heading_deg:.0f}\u00b0"
+    active = snap.formation_active
+    out.append(f" | formation {shape}{' flying' if active else ''}", style="green" if active else "")
+    out.append("\n")
+    out.append(f"loop {loop.rate_hz:g} Hz, late p99 {loop.lateness_p99_s * 1e3:.1f} ms", style="bold")
     if loop.overruns:
         out.append(f" ({loop.overruns} overruns)", style="yellow")
     if snap.min_separation_m is not None:
         out.append(f" | min sep {snap.min_separation_m:.1f} m")
-    shape = f"{snap.formation} {snap.spacing_m:g} m {snap.heading_deg:g}\u00b0"
-    out.append(
-        f" | {shape}{' flying' if snap.formation_active else ''}",
-        style="green" if snap.formation_active else "",
-    )
-    mission = snap.mission_state if not snap.mission_step else f"{snap.mission_state} {snap.mission_step}"
-    out.append(f" | mission {mission}")
-    out.append("\n")
-    out.append(message)
+    if message:
+        out.append(" | ")
+        out.append(message)
     return out
 
 
@@ -52,10 +52,11 @@ class StatusBar(Static):
     DEFAULT_CSS = "StatusBar { height: 2; background: $boost; padding: 0 1; text-wrap: nowrap; text-overflow: ellipsis; }"
 
 
-def event_text(event: Event) -> Text:
-    """One event log line: station time, kind, vehicle, text, styled by level."""
+def event_text(event: Event, t0_s: float) -> Text:
+    """One event log line: minutes:seconds since ``t0_s`` (station time), kind, vehicle, text, styled by level."""
+    minutes, seconds = divmod(max(event.time_s - t0_s, 0.0), 60.0)
     out = Text()
-    out.append(f"{event.time_s:7.1f} ", style="dim")
+    out.append(f"{int(minutes):2d}:{seconds:04.1f} ", style="dim")
     out.append(f"{event.kind:<10}", style=KIND_STYLE.get(event.kind, ""))
     if event.system_id is not None:
         out.append(f"v{event.system_id} ", style="bold")
@@ -72,6 +73,7 @@ class EventLog(RichLog):
         super().__init__(id=id, max_lines=1000, wrap=True, markup=False, min_width=20)
         self.border_title = "Events"
         self._last: Event | None = None
+        self._t0_s: float | None = None  # station time of the first event shown: the log counts from there
 
     def show(self, snap: StationSnapshot) -> None:
         events = snap.events
@@ -82,7 +84,9 @@ class EventLog(RichLog):
                     start = i + 1
                     break
         for event in events[start:]:
-            self.write(event_text(event))
+            if self._t0_s is None:
+                self._t0_s = event.time_s
+            self.write(event_text(event, self._t0_s))
         if events:
             self._last = events[-1]
 
