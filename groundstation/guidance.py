@@ -20,7 +20,9 @@ import numpy as np
 
 from groundstation.core.apf import Obstacles
 from groundstation.core.control import clamp_norm, control_accel, velocity_command
+from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
+from groundstation.errors import FormationError
 from groundstation.mission.convert import control_params, obstacles_ne
 from groundstation.mission.reference import Reference, ReferenceSample
 from groundstation.mission.schema import FormationStep, HoldStep, Mission
@@ -121,6 +123,10 @@ class Guidance:
     def set_formation(self, shape: str, spacing_m: float | None, heading_deg: float | None) -> None:
         """Operator switch outside a mission: blend from the formation in force to ``shape`` over the mission's
         transition time, around the current reference centre. FormationError if the fleet cannot fly it."""
+        if shape not in SHAPES:
+            raise FormationError(f"unknown formation shape {shape!r} (expected one of {', '.join(SHAPES)})")
+        if spacing_m is not None and not spacing_m > 0:
+            raise FormationError(f"spacing must be a positive number of metres, got {spacing_m}")
         self._manual(shape, spacing_m, heading_deg, self._sample.center_ne_m, blend=True)
         self._sample = self._reference.at(self.time_s)
 

@@ -178,7 +178,8 @@ class Station:
         self._telemetry = self.link.all_telemetry()  # fresh: a command may have just changed it
         ids = self._targets(system_id)
         tel = {i: self._telemetry.get(i) for i in ids}
-        lost = [i for i in ids if self._failsafe.status(i) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]
+        now = self._clock()
+        lost = [i for i in ids if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]
         if lost and command != "kill":
             return f"vehicle {lost[0]} lost"
         if command == "arm":

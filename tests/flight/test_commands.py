@@ -1,0 +1,52 @@
+"""The operator's commands (what the TUI sends) through the real MAVSDK client, judged on truth."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from groundstation.errors import CommandRefused
+from groundstation.station import Station
+from tests.flight.harness import Flight, mission
+
+HOLD = "AUTO.LOITER"
+
+
+def test_commands_say_why_they_do_not_apply_before_connecting() -> None:
+    station = Station(mission("survey-line.yaml"))
+    assert station.check("connect") is None
+    assert station.check("arm") == "not connected"
+    assert station.check("arm", 9) == "no vehicle 9 in this mission"
+    assert station.check("fly") == "unknown command 'fly'"
+
+
+async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> None:
+    survey = mission("survey-line.yaml")
+    async with Flight(survey) as flight:
+        station = flight.station
+        assert station.check("connect") == "already connected"
+        assert station.check("takeoff") == "vehicle 1 not armed"
+        with pytest.raises(CommandRefused, match="vehicle 1 not in air"):
+            await station.start_formation()
+        await station.arm()
+        await station.takeoff(altitude_m=4.0)
+        await station.start_formation()
+        assert station.check("formation_start") == "already flying in formation"
+        assert all(t.mode == "OFFBOARD" for t in flight.truth())
+        with pytest.raises(CommandRefused, match="hexagon"):
+            await station.set_formation("hexagon")
+        await station.set_formation("square", spacing_m=6.0)
+        await asyncio.sleep(survey.limits.transition_s + 4.0)
+        snap = station.snapshot()
+        pos = np.array([t.pos_ned_m[:2] for t in flight.truth()])
+        assert snap.formation == "square" and snap.spacing_m == pytest.approx(6.0)
+        assert np.linalg.norm(pos - np.array(snap.slots_ned_m), axis=1).max() < 1.0
+        sides = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(4, 1)]
+        assert sorted(sides)[:4] == pytest.approx([6.0] * 4, abs=1.0)  # four sides of 6 m
+        await station.stop_formation()
+        assert all(t.mode == HOLD for t in flight.truth())
+        await station.land()
+        await flight.wait_truth(lambda tr: all(t.landed and not t.armed for t in tr), "all landed, disarmed", 30.0)
+    assert flight.min_pair_distance_m() >= survey.limits.min_separation_m
