@@ -39,7 +39,9 @@ def bench_mission(n: int, rate_hz: float) -> tuple[Mission, list[tuple[float, fl
     }  # fmt: skip
     slots = Reference.from_mission(Mission.model_validate(spec)).at(0.0).slots_ne_m  # around (0, 0)
     layout = [(float(n_ - slots[0, 0]), float(e - slots[0, 1])) for n_, e in slots]
-    mission = Mission.model_validate({**spec, "start_center_ne_m": (-float(slots[0, 0]), -float(slots[0, 1]))})
+    mission = Mission.model_validate(
+        {**spec, "start_center_ne_m": (-float(slots[0, 0]), -float(slots[0, 1]))}
+    )
     return mission, layout
 
 
@@ -55,8 +57,13 @@ async def measure(n: int, rate_hz: float, window_s: float) -> dict[str, float]:
             await station.run_mission()
             deadline = time.monotonic() + 120.0
             while "hold" not in station.snapshot().mission_step:
-                if station.snapshot().mission_state not in ("running", "paused") or time.monotonic() > deadline:
-                    raise RuntimeError(f"{n} vehicles: mission did not reach the hold ({station.mission_result()})")
+                if (
+                    station.snapshot().mission_state not in ("running", "paused")
+                    or time.monotonic() > deadline
+                ):
+                    raise RuntimeError(
+                        f"{n} vehicles: mission did not reach the hold ({station.mission_result()})"
+                    )
                 await asyncio.sleep(0.2)
             await asyncio.sleep(2.0)  # settle
             before = {t.system_id: t.setpoints_received for t in await asyncio.to_thread(swarm.truth)}

@@ -51,7 +51,9 @@ class FailsafeMonitor:
             else ()
         )  # fmt: skip
         self.fence_radius_m = mission.geofence.circle_radius_m if mission.geofence else None
-        self._lookahead_s = self._limits.max_speed_mps / self._limits.max_accel_mps2 + FENCE_LOOKAHEAD_MARGIN_S
+        self._lookahead_s = (
+            self._limits.max_speed_mps / self._limits.max_accel_mps2 + FENCE_LOOKAHEAD_MARGIN_S
+        )
         self._status = {sid: LinkStatus.NOT_CONNECTED for sid in ids}
         self._dropped: set[int] = set()  # left the formation over their link: hold them when they come back
         self._landing: set[int] = set()
@@ -122,7 +124,12 @@ class FailsafeMonitor:
         return FailsafeAction("hold_vehicle", sid, text)
 
     def _link(
-        self, sid: int, tel: VehicleTelemetry | None, now_s: float, streaming: set[int], formation_active: bool
+        self,
+        sid: int,
+        tel: VehicleTelemetry | None,
+        now_s: float,
+        streaming: set[int],
+        formation_active: bool,
     ) -> Iterable[FailsafeAction]:
         old, new = self._status[sid], self.classify(tel, now_s)
         self._status[sid] = new
@@ -142,7 +149,9 @@ class FailsafeMonitor:
         elif formation_active and sid in streaming:
             self._dropped.add(sid)
             if sid in self._leaders:
-                yield FailsafeAction("hold_all", sid, f"{what}; leader lost, all vehicles hold", level="error")
+                yield FailsafeAction(
+                    "hold_all", sid, f"{what}; leader lost, all vehicles hold", level="error"
+                )
             else:
                 yield FailsafeAction("drop", sid, f"{what}; dropped from the formation, the others go on")
         else:
@@ -158,7 +167,9 @@ class FailsafeMonitor:
                 text = f"vehicle {sid} battery {tel.battery_pct:.0f} % (< {self._limits.low_battery_pct:g} %): landing"
                 yield FailsafeAction("land_vehicle", sid, text)
                 if sid in self._leaders:
-                    yield FailsafeAction("hold_all", sid, f"leader {sid} landing on low battery: all vehicles hold")
+                    yield FailsafeAction(
+                        "hold_all", sid, f"leader {sid} landing on low battery: all vehicles hold"
+                    )
 
     def _separation(
         self,
@@ -178,7 +189,9 @@ class FailsafeMonitor:
         if not formation_active:
             return
         seen = self.min_separation_seen_m
-        self.min_separation_seen_m = self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
+        self.min_separation_seen_m = (
+            self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
+        )
         for a, b in zip(*iu, strict=True):
             i, j = self._ids[flying[a]], self._ids[flying[b]]
             pair = frozenset((i, j))

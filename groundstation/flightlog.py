@@ -19,7 +19,7 @@ import json
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Self
 
 import numpy as np
 
@@ -38,7 +38,7 @@ class FlightLogWriter:
         self._file: IO[str] = self.path.open("w", encoding="utf-8")
         self._last_flush_s: float | None = None
 
-    def __enter__(self) -> FlightLogWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -59,7 +59,9 @@ class FlightLogWriter:
                 "type": "header",
                 "mission": mission,
                 "fleet": fleet,
-                "obstacles": [[o.north_m, o.east_m, o.collision_radius_m, o.influence_radius_m] for o in obstacles],
+                "obstacles": [
+                    [o.north_m, o.east_m, o.collision_radius_m, o.influence_radius_m] for o in obstacles
+                ],
                 "geofence_ned_m": [list(p) for p in geofence_ned_m],
                 "geofence_radius_m": geofence_radius_m,
                 "min_separation_m": min_separation_m,

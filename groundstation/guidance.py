@@ -63,7 +63,9 @@ class Guidance:
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
         """Place the obstacles (lat/lon ones need the shared origin: the mission's, else the first home)."""
         placeable = origin is not None or all(o.north_m is not None for o in self.mission.obstacles)
-        self.obstacles_core: Obstacles = obstacles_ne(self.mission, origin) if placeable else Obstacles.empty()
+        self.obstacles_core: Obstacles = (
+            obstacles_ne(self.mission, origin) if placeable else Obstacles.empty()
+        )
         o = self.obstacles_core
         self.obstacles = tuple(
             Obstacle(float(c[0]), float(c[1]), float(rc), float(ri))
@@ -132,11 +134,15 @@ class Guidance:
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
                 *, blend: bool) -> None:  # fmt: skip
-        now = FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None, heading_deg=self.heading_deg)
+        now = FormationStep(
+            shape=self._sample.shape, spacing_m=self.spacing_m or None, heading_deg=self.heading_deg
+        )
         target = FormationStep(shape=shape, spacing_m=spacing_m or self.spacing_m or None,
                                heading_deg=self.heading_deg if heading_deg is None else heading_deg)  # fmt: skip
         steps = [now, target, HoldStep(duration_s=0.0)] if blend else [target, HoldStep(duration_s=0.0)]
-        manual = self.mission.model_copy(update={"steps": steps, "start_center_ne_m": tuple(map(float, centre))})
+        manual = self.mission.model_copy(
+            update={"steps": steps, "start_center_ne_m": tuple(map(float, centre))}
+        )
         self._reference = Reference.from_mission(manual)  # FormationError if the fleet cannot fly the shape
         self._steps = manual.steps
         self.in_mission, self.time_s = False, 0.0
@@ -144,7 +150,13 @@ class Guidance:
     # -- one tick ------------------------------------------------------------------------------------------
 
     def step(
-        self, dt_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, active: np.ndarray, *, advance: bool
+        self,
+        dt_s: float,
+        pos_ned_m: np.ndarray,
+        vel_ned_mps: np.ndarray,
+        active: np.ndarray,
+        *,
+        advance: bool,
     ) -> GuidanceOutput:
         """Commands for every vehicle. ``pos_ned_m``/``vel_ned_mps`` (N, 3) with NaN rows where unknown;
         ``active`` (N,) bool: vehicles flying in the formation (the others are represented by their slots)."""
@@ -155,7 +167,9 @@ class Guidance:
         pos_ne = np.where(known[:, None], pos_ned_m[:, :2], s.slots_ne_m)
         if self._vel_cmd_ne is None:
             self._vel_cmd_ne = np.where(known[:, None], vel_ned_mps[:, :2], s.slots_vel_ne_mps)
-        vel_ne = np.where(known[:, None], self._vel_cmd_ne, s.slots_vel_ne_mps)  # the velocity state: see module doc
+        vel_ne = np.where(
+            known[:, None], self._vel_cmd_ne, s.slots_vel_ne_mps
+        )  # the velocity state: see module doc
         accel = control_accel(pos_ne, vel_ne, s.slots_ne_m, s.slots_vel_ne_mps, s.formation, self.obstacles_core,
                               self.params)  # fmt: skip
         cmd_ne = velocity_command(vel_ne, accel, dt_s, self.params, s.formation.leader_mask)
@@ -166,4 +180,3 @@ class Guidance:
         err = np.linalg.norm(pos_ned_m[:, :2] - s.slots_ne_m, axis=1)
         yaw = np.full(len(vel), self.heading_deg)
         return GuidanceOutput(vel, yaw, s.slots_ne_m, err, s)
-

@@ -81,7 +81,9 @@ def _mission_gcs_base(mission: Mission) -> int | None:
     return ports[0]
 
 
-def sim_command(mission: Mission, gcs_base_port: int, vehicle_base_port: int, truth_log: Path | None) -> list[str]:
+def sim_command(
+    mission: Mission, gcs_base_port: int, vehicle_base_port: int, truth_log: Path | None
+) -> list[str]:
     """``python -m sim_stub ...`` for the mission's fleet (system ids must be consecutive)."""
     ids = [v.system_id for v in mission.fleet]
     if ids != list(range(ids[0], ids[0] + len(ids))):
@@ -106,8 +108,14 @@ def sim_command(mission: Mission, gcs_base_port: int, vehicle_base_port: int, tr
 @contextmanager
 def sim_subprocess(cmd: list[str], vehicles: int) -> Iterator[subprocess.Popen[str]]:
     """Start the emulator, wait until every vehicle is ready, and always stop it (SIGINT, then kill)."""
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)  # fmt: skip  (own session: Ctrl-C is ours)
+    proc = subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )  # fmt: skip  (own session: Ctrl-C is ours)
     try:
         ready = 0
         assert proc.stdout is not None
@@ -117,7 +125,9 @@ def sim_subprocess(cmd: list[str], vehicles: int) -> Iterator[subprocess.Popen[s
                 break
         if ready < vehicles:
             err = proc.stderr.read() if proc.stderr else ""
-            raise GroundStationError(f"the emulator did not start: {err.strip().splitlines()[-1:] or proc.poll()}")
+            raise GroundStationError(
+                f"the emulator did not start: {err.strip().splitlines()[-1:] or proc.poll()}"
+            )
         yield proc
     finally:
         if proc.poll() is None:
@@ -144,7 +154,9 @@ def progress_line(snap: StationSnapshot) -> str:
             f" ({lo.overruns} overruns)")  # fmt: skip
 
 
-async def fly_mission(mission: Mission, *, log_path: Path | None, progress: TextIO | None) -> tuple[int, dict[str, Any]]:
+async def fly_mission(
+    mission: Mission, *, log_path: Path | None, progress: TextIO | None
+) -> tuple[int, dict[str, Any]]:
     """Connect, run the mission, report progress; (exit code, summary). Ctrl-C: all hold, clean exit."""
     loop = asyncio.get_running_loop()
     interrupted = asyncio.Event()
@@ -177,7 +189,11 @@ def _printer(stream: TextIO | None):  # type: ignore[no-untyped-def]
 
     def show(event) -> None:  # type: ignore[no-untyped-def]
         if event.kind != "link" or event.level != "info":
-            who = f"vehicle {event.system_id}: " if event.system_id is not None and str(event.system_id) not in event.text else ""
+            who = (
+                f"vehicle {event.system_id}: "
+                if event.system_id is not None and str(event.system_id) not in event.text
+                else ""
+            )
             print(f"[{event.level}] {who}{event.text}", file=stream, flush=True)
 
     return show

@@ -18,7 +18,7 @@ import time
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -40,7 +40,7 @@ from groundstation.state import (
     VehicleSnapshot,
 )
 
-__all__ = ["Station", "MissionResult", "COMMANDS"]
+__all__ = ["COMMANDS", "MissionResult", "Station"]
 
 COMMANDS = (
     "connect", "arm", "takeoff", "formation_start", "formation_stop", "set_formation", "hold", "land", "rtl",
@@ -80,7 +80,9 @@ class Station:
         self._failsafe = FailsafeMonitor(mission, self._ids, self._leaders)
         self._loop = FixedRateLoop(self._tick, rate_hz=mission.rate_hz, clock=clock)
         timeout = max(WATCHDOG_MIN_S, WATCHDOG_TICKS * self._loop.period_s)
-        self._watchdog = Watchdog(lambda: self._loop.last_tick_end_s, self._on_stall, timeout_s=timeout, clock=clock)
+        self._watchdog = Watchdog(
+            lambda: self._loop.last_tick_end_s, self._on_stall, timeout_s=timeout, clock=clock
+        )
         self._watchdog.enabled = False
         self._tasks: set[asyncio.Task[Any]] = set()
         self._formation_active = False
@@ -95,8 +97,10 @@ class Station:
 
     # -- lifecycle -----------------------------------------------------------------------------------------
 
-    async def __aenter__(self) -> Station:
-        self._link = FleetLink(self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record)
+    async def __aenter__(self) -> Self:
+        self._link = FleetLink(
+            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record
+        )
         await self._link.__aenter__()
         if self._log_path is not None:
             self._log = FlightLogWriter(self._log_path)
@@ -179,12 +183,20 @@ class Station:
         ids = self._targets(system_id)
         tel = {i: self._telemetry.get(i) for i in ids}
         now = self._clock()
-        lost = [i for i in ids if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]
+        lost = [
+            i
+            for i in ids
+            if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)
+        ]
         if lost and command != "kill":
             return f"vehicle {lost[0]} lost"
         if command == "arm":
             todo = [i for i in ids if not tel[i].armed]
-            return None if todo else ("all vehicles armed" if system_id is None else f"vehicle {system_id} armed")
+            return (
+                None
+                if todo
+                else ("all vehicles armed" if system_id is None else f"vehicle {system_id} armed")
+            )
         if command == "takeoff":
             return _first(ids, lambda i: not tel[i].armed, "not armed") or _first(
                 ids, lambda i: tel[i].in_air, "already in air"
@@ -198,8 +210,10 @@ class Station:
         if command == "set_formation":
             return "mission running: its steps set the formation" if self._runner.state in RUNNING else None
         if command in ("hold", "land", "rtl"):
-            return _first(ids, lambda i: not tel[i].in_air, "not in air") if system_id is not None else (
-                None if any(t.in_air for t in tel.values()) else "no vehicle in air"
+            return (
+                _first(ids, lambda i: not tel[i].in_air, "not in air")
+                if system_id is not None
+                else (None if any(t.in_air for t in tel.values()) else "no vehicle in air")
             )
         if command == "kill":
             return _first(ids, lambda i: not tel[i].armed, "not armed") if system_id is not None else None
@@ -282,7 +296,9 @@ class Station:
         except FormationError as exc:
             self._refuse("set_formation", None, str(exc))
         g = self._guidance
-        self._emit("formation", f"formation -> {g.formation_name}, {g.spacing_m:g} m, heading {g.heading_deg:g} deg")
+        self._emit(
+            "formation", f"formation -> {g.formation_name}, {g.spacing_m:g} m, heading {g.heading_deg:g} deg"
+        )
 
     async def hold(self, system_id: int | None = None) -> None:
         await self._leave_formation("hold", system_id, self.link.hold)
@@ -376,14 +392,20 @@ class Station:
                 self._formation_off(f"operator {command}")
                 await self._runner.cancel(f"operator {command}")
             if system_id is not None:
-                await self._hold_all(exclude=system_id, reason=f"leader {system_id} left the formation ({command})")
+                await self._hold_all(
+                    exclude=system_id, reason=f"leader {system_id} left the formation ({command})"
+                )
         else:
             self._streaming.discard(system_id)
         await self._each(command, system_id, action, checked=True)
 
     async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
         self._telemetry = self.link.all_telemetry()
-        ids = [i for i in self._ids if i != exclude and (t := self._telemetry[i]).in_air and t.flight_mode != "HOLD"]
+        ids = [
+            i
+            for i in self._ids
+            if i != exclude and (t := self._telemetry[i]).in_air and t.flight_mode != "HOLD"
+        ]
         results = await self.link.for_all(self.link.hold, ids)
         bad = [i for i, e in results.items() if e is not None]
         self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else ""),
@@ -431,14 +453,18 @@ class Station:
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing)
             cmd = out.vel_ned_mps.copy()
             actions += self._failsafe.restrict(cmd, pos, vel, self._streaming)
-            for action in actions:  # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last)
+            for (
+                action
+            ) in actions:  # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last)
                 if action.kind == "hold_all":
                     cmd[:] = 0.0
                 elif action.kind != "note":
                     cmd[self._ids.index(action.system_id)] = 0.0
             for k, sid in enumerate(self._ids):
                 if sid in self._streaming:
-                    self.link.send_velocity_ned_nowait(sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k]))
+                    self.link.send_velocity_ned_nowait(
+                        sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k])
+                    )
             self._track_formation_error(out.slot_error_m, active)
         for action in actions:
             self._apply_failsafe(action)
@@ -630,7 +656,7 @@ async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id:
 
 
 def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | None:
-    """"vehicle N <what>" for the first vehicle where ``bad`` holds, else None."""
+    """ "vehicle N <what>" for the first vehicle where ``bad`` holds, else None."""
     for i in ids:
         if bad(i):
             return f"vehicle {i} {what}"
@@ -640,4 +666,3 @@ def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | N
 def _max_finite(values: np.ndarray) -> float | None:
     finite = values[np.isfinite(values)]
     return float(finite.max()) if finite.size else None
-

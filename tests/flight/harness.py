@@ -7,6 +7,7 @@ import asyncio
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
@@ -53,12 +54,23 @@ class Flight:
     log_path: Path | None = None
     samples: list[Sample] = field(default_factory=list)
 
-    async def __aenter__(self) -> Flight:
+    async def __aenter__(self) -> Self:
         n = len(self.mission.fleet)
         gcs, veh = free_port_blocks(n)
-        layout = [tuple(p) for p in self.mission.sim.start_offsets_ne_m] if self.mission.sim.start_offsets_ne_m else None
-        self.swarm = Swarm(SwarmConfig(count=n, gcs_base_port=gcs, vehicle_base_port=veh, layout_ne_m=layout,
-                                       faults=list(self.faults)))
+        layout = (
+            [tuple(p) for p in self.mission.sim.start_offsets_ne_m]
+            if self.mission.sim.start_offsets_ne_m
+            else None
+        )
+        self.swarm = Swarm(
+            SwarmConfig(
+                count=n,
+                gcs_base_port=gcs,
+                vehicle_base_port=veh,
+                layout_ne_m=layout,
+                faults=list(self.faults),
+            )
+        )
         self.mission = with_gcs_ports(self.mission, gcs)
         self.station = Station(self.mission, log_path=self.log_path)
         try:
@@ -93,7 +105,9 @@ class Flight:
         """Until the mission's current step text contains ``text``."""
         deadline = time.monotonic() + timeout_s
         while text not in self.station.snapshot().mission_step:
-            assert time.monotonic() < deadline, f"step {text!r} not reached; at {self.station.snapshot().mission_step!r}"
+            assert time.monotonic() < deadline, (
+                f"step {text!r} not reached; at {self.station.snapshot().mission_step!r}"
+            )
             await asyncio.sleep(0.05)
 
     async def wait_truth(self, predicate, what: str, timeout_s: float = 10.0) -> list[VehicleTruth]:
@@ -122,7 +136,10 @@ class Flight:
         best = np.inf
         for s in self.samples:
             for o in s.snap.obstacles:
-                d = np.linalg.norm(s.pos_ne_m[s.flying] - [o.north_m, o.east_m], axis=1) - o.collision_radius_m
+                d = (
+                    np.linalg.norm(s.pos_ne_m[s.flying] - [o.north_m, o.east_m], axis=1)
+                    - o.collision_radius_m
+                )
                 if d.size:
                     best = min(best, float(d.min()))
         return best

@@ -19,8 +19,13 @@ HOLD = "AUTO.LOITER"
 def fly(*args: str) -> subprocess.Popen[str]:
     gcs, _ = free_port_blocks(4)
     cmd = [sys.executable, "-m", "groundstation", "fly", *args, "--sim", "--gcs-base-port", str(gcs)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def last_truth(path: Path) -> dict[int, dict]:
@@ -40,8 +45,13 @@ def test_fly_sim_json_flies_the_corridor_and_writes_a_plottable_log(tmp_path) ->
     assert summary["ok"] and summary["steps_done"] == summary["steps_total"] == 5
     assert summary["min_separation_m"] >= 1.5
     assert "formation error" in err and "min sep" in err  # ~1 Hz progress on stderr
-    plotted = subprocess.run([sys.executable, "-m", "groundstation", "plot", str(log), "--out", str(tmp_path)],
-                             capture_output=True, text=True, timeout=120)
+    plotted = subprocess.run(
+        [sys.executable, "-m", "groundstation", "plot", str(log), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert plotted.returncode == 0, plotted.stderr
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
 

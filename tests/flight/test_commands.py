@@ -48,5 +48,7 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         await station.stop_formation()
         assert all(t.mode == HOLD for t in flight.truth())
         await station.land()
-        await flight.wait_truth(lambda tr: all(t.landed and not t.armed for t in tr), "all landed, disarmed", 30.0)
+        await flight.wait_truth(
+            lambda tr: all(t.landed and not t.armed for t in tr), "all landed, disarmed", 30.0
+        )
     assert flight.min_pair_distance_m() >= survey.limits.min_separation_m

@@ -13,8 +13,11 @@ FORMATION_ERROR_BOUND_M = 2.0
 def settled_errors(samples: list[Sample], transition_s: float) -> dict[str, float]:
     """Largest truth formation error per formation step, from its transition's end + SETTLE_S until the next
     formation step starts or the formation flight ends (the first formation has no transition)."""
-    starts = [(s.wall_s, s.snap.mission_step) for k, s in enumerate(samples)
-              if "formation" in s.snap.mission_step and samples[k - 1].snap.mission_step != s.snap.mission_step]
+    starts = [
+        (s.wall_s, s.snap.mission_step)
+        for k, s in enumerate(samples)
+        if "formation" in s.snap.mission_step and samples[k - 1].snap.mission_step != s.snap.mission_step
+    ]
     out = {}
     for k, (t0, step) in enumerate(starts):
         t_from = t0 + (transition_s if k else 0.0) + SETTLE_S

@@ -35,7 +35,10 @@ def speed(truth) -> float:
 
 async def test_demo_completes_with_20_percent_loss_and_100_ms_latency_on_every_link() -> None:
     demo = mission("demo.yaml")
-    faults = [FaultSpec(0, "packet_loss", {"up_pct": 20, "down_pct": 20}), FaultSpec(0, "latency", {"latency_ms": 100})]
+    faults = [
+        FaultSpec(0, "packet_loss", {"up_pct": 20, "down_pct": 20}),
+        FaultSpec(0, "latency", {"latency_ms": 100}),
+    ]
     async with Flight(demo, faults=faults) as flight:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
@@ -77,7 +80,9 @@ async def test_a_leader_whose_link_drops_makes_everyone_hold() -> None:
         assert "all vehicles hold" in await wait_event(flight, "vehicle 1 stale")
         truth = await flight.wait_truth(lambda tr: all(t.mode == HOLD for t in tr), "everyone in hold", 6.0)
         result = await flight.station.wait_mission()
-        await flight.wait_truth(lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "everyone at rest", 6.0)
+        await flight.wait_truth(
+            lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "everyone at rest", 6.0
+        )
     assert not result.ok and result.state == "failed" and "leader lost" in result.reason
     assert all(not t.landed for t in truth)
 
@@ -100,7 +105,7 @@ async def test_a_stalled_control_loop_stops_every_vehicle() -> None:
         sampler = threading.Thread(target=sample)
         sampler.start()
         stalled_at = time.monotonic()
-        time.sleep(2.0)  # the stall
+        time.sleep(2.0)  # noqa: ASYNC251 -- the stall: blocks the event loop on purpose
         stop.set()
         sampler.join()
         await wait_event(flight, "control loop stalled")
@@ -124,18 +129,25 @@ async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
         result = await flight.station.wait_mission()
         await asyncio.sleep(1.5)  # disarm confirmations arrive with the 1 Hz heartbeat
         end = flight.truth()
-    assert result.state == "failed" and "vehicle 3" in result.reason and "Arming denied" in result.reason, result
+    assert result.state == "failed" and "vehicle 3" in result.reason and "Arming denied" in result.reason, (
+        result
+    )
     assert all(t.landed and not t.armed for t in end), end
 
 
 async def test_the_station_holds_before_the_geofence() -> None:
     corridor = mission("geofence-corridor.yaml")
-    steps = [*corridor.steps[:2], GotoStep(waypoints_ne_m=[(45.0, 2.5)], speed_mps=3.0)]  # out through the end
+    steps = [
+        *corridor.steps[:2],
+        GotoStep(waypoints_ne_m=[(45.0, 2.5)], speed_mps=3.0),
+    ]  # out through the end
     fence_north_m = max(n for n, _ in corridor.geofence.polygon_ned_m)
     async with Flight(corridor.model_copy(update={"steps": steps})) as flight:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
-        end = await flight.wait_truth(lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "at rest", 6.0)
+        end = await flight.wait_truth(
+            lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "at rest", 6.0
+        )
         furthest_north_m = max(s.pos_ne_m[:, 0].max() for s in flight.samples)
     assert result.state == "failed" and "geofence" in result.reason, result
     assert all(t.mode == HOLD and not t.landed for t in end), end
