@@ -68,6 +68,7 @@ class GroundStationApp(App[None]):
         self.station = station
         self._refresh_hz = refresh_hz
         self._snap: StationSnapshot | None = None
+        self._formation: tuple[str, float, float] | None = None
         self._message: Text = Text("press ? for help", style="dim")
 
     def compose(self) -> ComposeResult:
@@ -106,6 +107,10 @@ class GroundStationApp(App[None]):
             self._fleet.show(snap)
             self._map.show(snap)
             self._log.show(snap)
+            formation = (snap.formation, snap.spacing_m, snap.heading_deg)
+            if formation != self._formation:  # only on a change, so the operator's own pick stays until then
+                self._formation = formation
+                self._picker.show(*formation)
         self._refresh_buttons()
         self._status.show(status_text(snap, self._message))
 

@@ -72,6 +72,13 @@ class FormationPicker(Horizontal):
     def choose(self, shape: str) -> None:
         self.query_one("#shape", Select).value = shape
 
+    def show(self, shape: str, spacing_m: float, heading_deg: float) -> None:
+        """Follow the engine's formation: select its shape, show its spacing and heading as placeholders."""
+        if shape in SHAPES:
+            self.choose(shape)
+        self.query_one("#spacing", Input).placeholder = f"{spacing_m:.3g} m"
+        self.query_one("#heading", Input).placeholder = f"{heading_deg:.0f}\u00b0"
+
 
 def _number(field: Input) -> float | None:
     text = field.value.strip()
