@@ -21,7 +21,7 @@ from sim_stub.geo import Geodetic, local_frame, ned_to_geodetic
 from sim_stub.telemetry import Telemetry
 from sim_stub.truth import TruthLog, VehicleTruth
 from sim_stub.vehicle import Report, Vehicle
-from sim_stub.wire import Framer, Outbox
+from sim_stub.wire import Framer, Outbox, Parser
 
 log = logging.getLogger("sim_stub")
 
@@ -126,19 +126,17 @@ class SwarmEngine:
         self.telemetry: list[Telemetry] = []
         self._framers: list[Framer] = []
         self._outboxes: list[Outbox] = []
-        self._parsers: list[mavlink.MAVLink] = []
+        self._parsers: list[Parser] = []
         now = self.now_s()
         for i in range(n):
             sysid = config.system_id_offset + i + 1
             self._framers.append(Framer(sysid, 1))
             self._outboxes.append(Outbox())
-            parser = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
-            parser.robust_parsing = True
-            self._parsers.append(parser)
-            send = self._sender(i)
+            self._parsers.append(Parser())
+            send, send_fields = self._senders(i)
             vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
                               now, config.gps_lock_delay_s)
-            telemetry = Telemetry(vehicle, config.profile, send, now)
+            telemetry = Telemetry(vehicle, config.profile, send, send_fields, now)
             vehicle.streams = telemetry
             self.vehicles.append(vehicle)
             self.telemetry.append(telemetry)
@@ -150,6 +148,7 @@ class SwarmEngine:
         self._truth_log = TruthLog(config.truth_log) if config.truth_log else None
         self._next_truth_log_s = 0.0
         self._lateness_ms: deque[float] = deque(maxlen=20000)
+        self._tick_ms: deque[float] = deque(maxlen=20000)
         self.ticks = 0
         self.sent = 0
         self.received = 0
@@ -206,13 +205,17 @@ class SwarmEngine:
             self._truth_log.close()
             self._truth_log = None
 
-    def _sender(self, i: int) -> Callable[[mavlink.MAVLink_message], None]:
-        frame, add = self._framers[i].frame, self._outboxes[i].add
+    def _senders(self, i: int) -> tuple[Callable[[mavlink.MAVLink_message], None], Callable[[type, tuple], None]]:
+        """Vehicle i's (send message, send wire-order fields) into its outbox."""
+        framer, add = self._framers[i], self._outboxes[i].add
 
         def send(msg: mavlink.MAVLink_message) -> None:
-            add(frame(msg))
+            add(framer.frame(msg))
 
-        return send
+        def send_fields(cls: type, values: tuple) -> None:
+            add(framer.frame_fields(cls, values))
+
+        return send, send_fields
 
     def _flush(self, i: int) -> None:
         """Send vehicle i's queued frames, batched into datagrams as PX4 does."""
@@ -259,13 +262,11 @@ class SwarmEngine:
             return
         self._remote[i] = addr  # like PX4's UDP link: answer whoever talks to us
         try:
-            messages = self._parsers[i].parse_buffer(data) or []
+            messages = self._parsers[i].parse(data)
         except mavlink.MAVError:
             return
         vehicle, now = self.vehicles[i], self.now_s()
         for msg in messages:
-            if msg.get_type() == "BAD_DATA":
-                continue
             self.received += 1
             vehicle.handle(msg, now)
         self._flush(i)
@@ -284,6 +285,7 @@ class SwarmEngine:
             self._lateness_ms.append(max(0.0, now_loop - next_t) * 1000)
             now = self.now_s()
             self.tick(now, min(max(now - last, 1e-4), 5 * period))
+            self._tick_ms.append((self.now_s() - now) * 1000)
             last = now
             next_t += period
             if next_t < loop.time() - 5 * period:
@@ -427,15 +429,18 @@ class SwarmEngine:
         return out
 
     def statistics(self) -> dict[str, float]:
-        """Tick lateness percentiles (ms), tick and message counts."""
+        """Tick lateness and duration percentiles (ms), tick and message counts (sent = datagrams)."""
         lateness = np.array(self._lateness_ms) if self._lateness_ms else np.zeros(1)
+        tick = np.array(self._tick_ms) if self._tick_ms else np.zeros(1)
         return {
             "vehicles": len(self.vehicles), "ticks": self.ticks, "sent": self.sent, "received": self.received,
             "lateness_p50_ms": float(np.percentile(lateness, 50)), "lateness_p99_ms": float(np.percentile(lateness, 99)),
-            "lateness_max_ms": float(lateness.max()),
+            "lateness_max_ms": float(lateness.max()), "tick_p50_ms": float(np.percentile(tick, 50)),
+            "tick_p99_ms": float(np.percentile(tick, 99)),
             "setpoints_received": sum(v.setpoints_received for v in self.vehicles),
         }
 
     def reset_statistics(self) -> None:
         """Forget lateness samples (e.g. after warm-up)."""
         self._lateness_ms.clear()
+        self._tick_ms.clear()

@@ -73,38 +73,37 @@ def battery_status(v: Vehicle, now_s: float) -> M.MAVLink_message:
                                             battery_current_ca(v), -1, -1, int(v.battery_remaining * 100))
 
 
-def global_position_int(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
+# Hot streams: encoders return the field values in wire order (arrays flattened) for Framer.frame_fields.
+
+def global_position_int(v: Vehicle, now_s: float) -> tuple | None:
     if not v.gps_ok(now_s):
         return None
     r = v.report
-    home_amsl = v.frame.amsl_m(float(v.home_local_m[2])) if v.home_local_m is not None else v.frame.origin.alt_m
-    hdg = int(math.degrees(r.yaw_rad) * 100) % 36000
-    return M.MAVLink_global_position_int_message(
-        _ms(v, now_s), int(round(r.lat_deg * 1e7)), int(round(r.lon_deg * 1e7)), int(r.alt_m * 1000),
-        int((r.alt_m - home_amsl) * 1000), int(r.vel_ned_mps[0] * 100), int(r.vel_ned_mps[1] * 100),
-        int(r.vel_ned_mps[2] * 100), hdg)
+    vn, ve, vd = r.vel_ned_mps
+    return (_ms(v, now_s), int(round(r.lat_deg * 1e7)), int(round(r.lon_deg * 1e7)), int(r.alt_m * 1000),
+            int((r.alt_m - v.home_amsl_m()) * 1000), int(vn * 100), int(ve * 100), int(vd * 100),
+            int(math.degrees(r.yaw_rad) * 100) % 36000)
 
 
-def local_position_ned(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
+def local_position_ned(v: Vehicle, now_s: float) -> tuple | None:
     if not v.gps_ok(now_s):
         return None
     r = v.report
-    return M.MAVLink_local_position_ned_message(_ms(v, now_s), *r.pos_local_m, *r.vel_ned_mps)
+    return (_ms(v, now_s), *r.pos_local_m, *r.vel_ned_mps)
 
 
-def attitude(v: Vehicle, now_s: float) -> M.MAVLink_message:
+def attitude(v: Vehicle, now_s: float) -> tuple:
     r = v.report
-    return M.MAVLink_attitude_message(_ms(v, now_s), r.roll_rad, r.pitch_rad, r.yaw_rad, 0.0, 0.0, 0.0)
+    return (_ms(v, now_s), r.roll_rad, r.pitch_rad, r.yaw_rad, 0.0, 0.0, 0.0)
 
 
-def attitude_quaternion(v: Vehicle, now_s: float) -> M.MAVLink_message:
+def attitude_quaternion(v: Vehicle, now_s: float) -> tuple:
     r = v.report
     cr, sr = math.cos(r.roll_rad / 2), math.sin(r.roll_rad / 2)
     cp, sp = math.cos(r.pitch_rad / 2), math.sin(r.pitch_rad / 2)
     cy, sy = math.cos(r.yaw_rad / 2), math.sin(r.yaw_rad / 2)
-    return M.MAVLink_attitude_quaternion_message(
-        _ms(v, now_s), cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy, 0.0, 0.0, 0.0)
+    return (_ms(v, now_s), cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def gps_raw_int(v: Vehicle, now_s: float) -> M.MAVLink_message:
@@ -145,14 +144,19 @@ def autopilot_version(v: Vehicle, now_s: float) -> M.MAVLink_message:
                                                [0] * 8, 0, 0, v.system_id)
 
 
+#: Hot streams: message id -> (message class, wire-order encoder).
+FIELD_ENCODERS: dict[int, tuple[type, Callable[[Vehicle, float], tuple | None]]] = {
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (M.MAVLink_global_position_int_message, global_position_int),
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (M.MAVLink_local_position_ned_message, local_position_ned),
+    M.MAVLINK_MSG_ID_ATTITUDE: (M.MAVLink_attitude_message, attitude),
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (M.MAVLink_attitude_quaternion_message, attitude_quaternion),
+}
+
+
 ENCODERS: dict[int, Encoder] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
-    M.MAVLINK_MSG_ID_ATTITUDE: attitude,
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
     M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
@@ -165,9 +169,10 @@ class Telemetry:
     """Stream scheduler of one vehicle; implements the vehicle's `Streams` protocol."""
 
     def __init__(self, vehicle: Vehicle, profile: str, send: Callable[[M.MAVLink_message], None],
-                 now_s: float) -> None:
+                 send_fields: Callable[[type, tuple], None], now_s: float) -> None:
         self._vehicle = vehicle
         self._send = send
+        self._send_fields = send_fields
         self._defaults = PROFILES[profile]
         self._interval_s: dict[int, float] = {}
         self._due_s: dict[int, float] = {}
@@ -181,10 +186,11 @@ class Telemetry:
         sid = self._vehicle.system_id
         self._due_s = {msg_id: now_s + interval * ((sid * 0.618034 + k * 0.381966) % 1.0)
                        for k, (msg_id, interval) in enumerate(self._interval_s.items())}
+        self._next_s = now_s  # earliest due time of any stream
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
         """SET_MESSAGE_INTERVAL: -1 stops, 0 restores the default, > 0 sets the interval."""
-        if msg_id not in ENCODERS or math.isnan(interval_us):
+        if (msg_id not in ENCODERS and msg_id not in FIELD_ENCODERS) or math.isnan(interval_us):
             return False
         if interval_us < 0:
             self._interval_s.pop(msg_id, None)
@@ -200,6 +206,7 @@ class Telemetry:
         else:
             self._interval_s[msg_id] = max(interval_us * 1e-6, 0.001)
         self._due_s[msg_id] = min(self._due_s.get(msg_id, now_s), now_s + self._interval_s[msg_id])
+        self._next_s = now_s
         return True
 
     def interval_s(self, msg_id: int) -> float | None:
@@ -208,6 +215,16 @@ class Telemetry:
 
     def request(self, msg_id: int, now_s: float) -> bool:
         """REQUEST_MESSAGE: send one now; False when the message is unknown or unavailable."""
+        return self._emit(msg_id, now_s)
+
+    def _emit(self, msg_id: int, now_s: float) -> bool:
+        fast = FIELD_ENCODERS.get(msg_id)
+        if fast is not None:
+            values = fast[1](self._vehicle, now_s)
+            if values is None:
+                return False
+            self._send_fields(fast[0], values)
+            return True
         encoder = ENCODERS.get(msg_id)
         msg = encoder(self._vehicle, now_s) if encoder else None
         if msg is None:
@@ -217,13 +234,14 @@ class Telemetry:
 
     def tick(self, now_s: float) -> None:
         """Send every stream that is due."""
-        vehicle = self._vehicle
-        for msg_id, due in self._due_s.items():
+        if now_s < self._next_s:
+            return
+        due_s, interval_s = self._due_s, self._interval_s
+        for msg_id, due in due_s.items():
             if now_s < due:
                 continue
-            interval = self._interval_s[msg_id]
+            interval = interval_s[msg_id]
             due += interval
-            self._due_s[msg_id] = due if due > now_s else now_s + interval
-            msg = ENCODERS[msg_id](vehicle, now_s)
-            if msg is not None:
-                self._send(msg)
+            due_s[msg_id] = due if due > now_s else now_s + interval
+            self._emit(msg_id, now_s)
+        self._next_s = min(due_s.values(), default=math.inf)

@@ -153,6 +153,12 @@ class Vehicle:
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
+    def home_amsl_m(self) -> float:
+        """Altitude of home above mean sea level (the boot altitude before home is set)."""
+        if self.home_local_m is None:
+            return self.frame.origin.alt_m
+        return self.frame.amsl_m(float(self.home_local_m[2]))
+
     def prearm_failure(self, now_s: float) -> str | None:
         """Why arming would be refused now (PX4-like wording), or None."""
         if not self.gps_ok(now_s):
@@ -284,7 +290,7 @@ class Vehicle:
             return px4.TEMPORARILY_REJECTED
         alt_m = float(self.params["MIS_TAKEOFF_ALT"])
         if not math.isnan(p[6]):  # param7 is an AMSL altitude in PX4
-            alt_m = max(p[6] - self.frame.amsl_m(float(self.home_local_m[2])), 1.0)
+            alt_m = max(p[6] - self.home_amsl_m(), 1.0)
         self._set_mode("AUTO.TAKEOFF", now_s)
         self.target_local_m = np.array([self.pos_local_m[0], self.pos_local_m[1],
                                         self.home_local_m[2] - alt_m])

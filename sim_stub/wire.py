@@ -13,6 +13,9 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+_crc16: Callable[[bytes], int] = (
+    (lambda data: mavlink.mcrf4xx(data, 0xFFFF)) if getattr(mavlink, "mcrf4xx", None)  # fastcrc's C CRC
+    else (lambda data: mavlink.x25crc(data).crc))
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bit)
 _CRC = struct.Struct("<H")
 _Plan = tuple[bytes, int, Callable[[mavlink.MAVLink_message], bytes]]
@@ -68,12 +71,21 @@ class Framer:
     def frame(self, msg: mavlink.MAVLink_message) -> bytes:
         """Frame one message (trailing zero bytes of the payload stripped, as MAVLink 2 does)."""
         crc_extra, msg_id, pack = _plan(type(msg))
-        body = pack(msg).rstrip(b"\x00") or b"\x00"
+        return self._frame(msg_id, crc_extra, pack(msg))
+
+    def frame_fields(self, cls: type, wire_values: tuple) -> bytes:
+        """Frame a message of class cls from its field values already in wire order, arrays flattened
+        (the hot telemetry path: no message object at all)."""
+        crc_extra, msg_id, _ = _plan(cls)
+        return self._frame(msg_id, crc_extra, cls.unpacker.pack(*wire_values))
+
+    def _frame(self, msg_id: int, crc_extra: bytes, payload: bytes) -> bytes:
+        body = payload.rstrip(b"\x00") or b"\x00"
         header = _HEADER.pack(0xFD, len(body), 0, 0, self.seq, self.system_id, self.component_id,
                               msg_id & 0xFFFF, msg_id >> 16)
         self.seq = (self.seq + 1) & 0xFF
-        crc = mavlink.x25crc(header[1:] + body + crc_extra).crc
-        return header + body + _CRC.pack(crc)
+        frame = header + body
+        return frame + _CRC.pack(_crc16(frame[1:] + crc_extra))
 
 
 MAX_DATAGRAM_BYTES = 1400  # PX4 fills UDP datagrams up to about the MTU before sending
@@ -98,4 +110,42 @@ class Outbox:
             self.datagrams.append(bytes(self._buf))
             self._buf.clear()
         out, self.datagrams = self.datagrams, []
+        return out
+
+
+_FAST_IN = {mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT}
+
+
+class Parser:
+    """Incoming datagrams -> pymavlink messages. Unsigned MAVLink 2 frames of the hot ids (setpoints,
+    heartbeats) are decoded here directly (CRC checked); everything else goes through pymavlink's parser."""
+
+    def __init__(self) -> None:
+        self._slow = mavlink.MAVLink(None)
+        self._slow.robust_parsing = True
+
+    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        out: list[mavlink.MAVLink_message] = []
+        i, end = 0, len(data)
+        while i < end:
+            if data[i] != 0xFD or i + 12 > end or data[i + 2]:  # MAVLink 1, signed, or garbage
+                out.extend(m for m in self._slow.parse_buffer(data[i:]) or [] if m.get_type() != "BAD_DATA")
+                return out
+            length = data[i + 1]
+            size = 12 + length
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            frame = data[i:i + size]
+            i += size
+            cls = mavlink.mavlink_map.get(msg_id)
+            if cls is None or len(frame) < size:
+                continue
+            if msg_id not in _FAST_IN:
+                out.extend(m for m in self._slow.parse_buffer(frame) or [] if m.get_type() != "BAD_DATA")
+                continue
+            if _crc16(frame[1:10 + length] + bytes([cls.crc_extra])) != _CRC.unpack_from(frame, 10 + length)[0]:
+                continue
+            body = frame[10:10 + length] + bytes(cls.unpacker.size - length)
+            msg = cls(**dict(zip(cls.ordered_fieldnames, cls.unpacker.unpack(body[:cls.unpacker.size]))))
+            msg._header = mavlink.MAVLink_header(msg_id, 0, 0, length, frame[4], frame[5], frame[6])
+            out.append(msg)
         return out
