@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import pytest
 
 from groundstation.state import (
@@ -17,18 +20,27 @@ from groundstation.state import (
 ROLES = (Role.LEADER, Role.LEADER, Role.LEADER, Role.FOLLOWER)
 
 
+def fleet_snapshot(vehicles: tuple[VehicleSnapshot, ...], **fields: Any) -> StationSnapshot:
+    """A snapshot of ``vehicles``: a 5 m square heading north, not flying, unless ``fields`` say otherwise."""
+    defaults: dict[str, Any] = {
+        "time_s": 0.0,
+        "formation": "square",
+        "formation_active": False,
+        "spacing_m": 5.0,
+        "heading_deg": 0.0,
+    }
+    return StationSnapshot(vehicles=vehicles, **{**defaults, **fields})
+
+
+@pytest.fixture
+def make_snapshot() -> Callable[..., StationSnapshot]:
+    return fleet_snapshot
+
+
 @pytest.fixture
 def not_connected() -> StationSnapshot:
     """Four mission vehicles, nothing heard yet."""
-    vehicles = tuple(VehicleSnapshot(system_id=i + 1, role=ROLES[i], slot=i) for i in range(4))
-    return StationSnapshot(
-        time_s=0.0,
-        vehicles=vehicles,
-        formation="square",
-        formation_active=False,
-        spacing_m=5.0,
-        heading_deg=0.0,
-    )
+    return fleet_snapshot(tuple(VehicleSnapshot(system_id=i + 1, role=ROLES[i], slot=i) for i in range(4)))
 
 
 @pytest.fixture
@@ -69,13 +81,10 @@ def in_formation() -> StationSnapshot:
         Event(40.1, "link", "link stale", system_id=3, level="warning"),
         Event(44.0, "link", "link lost", system_id=4, level="error"),
     )
-    return StationSnapshot(
+    return fleet_snapshot(
+        vehicles,
         time_s=45.0,
-        vehicles=vehicles,
-        formation="square",
         formation_active=True,
-        spacing_m=5.0,
-        heading_deg=0.0,
         slots_ned_m=slots,
         leader_path_ned_m=((0.0, 0.0), (20.0, 10.0), (40.0, 10.0), (60.0, 0.0)),
         obstacles=(Obstacle(35.0, 3.0, 2.0, 6.0),),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from groundstation.state import Obstacle, Role, StationSnapshot, VehicleSnapshot
 from groundstation.tui.map import draw_map
 
@@ -13,20 +15,14 @@ def _where(text: str, char: str) -> tuple[int, int]:
     raise AssertionError(f"{char!r} not on the map:\n{text}")
 
 
-def test_north_is_up_east_is_right_and_far_obstacles_fit() -> None:
+def test_north_is_up_east_is_right_and_far_obstacles_fit(
+    make_snapshot: Callable[..., StationSnapshot],
+) -> None:
     vehicles = (
         VehicleSnapshot(system_id=1, role=Role.LEADER, slot=0, pos_ned_m=(40.0, 0.0, -5.0)),
         VehicleSnapshot(system_id=2, role=Role.FOLLOWER, slot=1, pos_ned_m=(0.0, 40.0, -5.0)),
     )
-    snap = StationSnapshot(
-        time_s=0.0,
-        vehicles=vehicles,
-        formation="line",
-        formation_active=False,
-        spacing_m=5.0,
-        heading_deg=0.0,
-        obstacles=(Obstacle(-200.0, 0.0, 5.0, 10.0),),
-    )
+    snap = make_snapshot(vehicles, formation="line", obstacles=(Obstacle(-200.0, 0.0, 5.0, 10.0),))
     canvas, metres_per_col = draw_map(snap, 40, 16)
     text = canvas.to_text()
     (row1, col1), (row2, col2) = _where(text.plain, "1"), _where(text.plain, "2")
