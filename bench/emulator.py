@@ -119,8 +119,10 @@ def measure(count: int, warmup_s: float, seconds: float) -> dict:
     gcs, veh = free_port_blocks(count)
     with SwarmProcess(count=count, gcs_base_port=gcs, vehicle_base_port=veh, profile="px4",
                       physics_hz=PHYSICS_HZ) as swarm:
+        # The load generator stands in for a ground station on another machine: run it at a lower priority
+        # so that it competes less with the emulator for the 2 cores.
         gen = subprocess.Popen([sys.executable, __file__, "--loadgen", f"{gcs},{veh},{count},{warmup_s},{seconds}"],
-                               stdout=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(10))
         time.sleep(warmup_s)
         swarm.reset_statistics()
         before, cpu0 = swarm.statistics(), cpu_s(swarm.pid)

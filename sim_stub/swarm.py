@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import errno
+import gc
 import logging
 import math
 import random
@@ -133,10 +134,11 @@ class SwarmEngine:
             self._framers.append(Framer(sysid, 1))
             self._outboxes.append(Outbox())
             self._parsers.append(Parser())
-            send, send_fields = self._senders(i)
+            send = self._sender(i)
             vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
                               now, config.gps_lock_delay_s)
-            telemetry = Telemetry(vehicle, config.profile, send, send_fields, now)
+            telemetry = Telemetry(vehicle, config.profile, send, self._framers[i].fields_framer,
+                                  self._outboxes[i].add, now)
             vehicle.streams = telemetry
             self.vehicles.append(vehicle)
             self.telemetry.append(telemetry)
@@ -205,17 +207,14 @@ class SwarmEngine:
             self._truth_log.close()
             self._truth_log = None
 
-    def _senders(self, i: int) -> tuple[Callable[[mavlink.MAVLink_message], None], Callable[[type, tuple], None]]:
-        """Vehicle i's (send message, send wire-order fields) into its outbox."""
-        framer, add = self._framers[i], self._outboxes[i].add
+    def _sender(self, i: int) -> Callable[[mavlink.MAVLink_message], None]:
+        """Vehicle i's "send this message" (into its outbox)."""
+        frame, add = self._framers[i].frame, self._outboxes[i].add
 
         def send(msg: mavlink.MAVLink_message) -> None:
-            add(framer.frame(msg))
+            add(frame(msg))
 
-        def send_fields(cls: type, values: tuple) -> None:
-            add(framer.frame_fields(cls, values))
-
-        return send, send_fields
+        return send
 
     def _flush(self, i: int) -> None:
         """Send vehicle i's queued frames, batched into datagrams as PX4 does."""
@@ -278,6 +277,7 @@ class SwarmEngine:
         """Tick at physics_hz until stop(); deadline-scheduled, lateness recorded."""
         loop = asyncio.get_running_loop()
         period = 1.0 / self.config.physics_hz
+        gc.freeze()  # long-lived objects (modules, vehicles) out of the collector's way: no 20+ ms full collections
         next_t = loop.time()
         last = self.now_s()
         while not self._stopping.is_set():

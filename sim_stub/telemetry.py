@@ -169,10 +169,14 @@ class Telemetry:
     """Stream scheduler of one vehicle; implements the vehicle's `Streams` protocol."""
 
     def __init__(self, vehicle: Vehicle, profile: str, send: Callable[[M.MAVLink_message], None],
-                 send_fields: Callable[[type, tuple], None], now_s: float) -> None:
+                 fields_framer: Callable[[type], Callable[[tuple], bytes]], add_frame: Callable[[bytes], None],
+                 now_s: float) -> None:
         self._vehicle = vehicle
         self._send = send
-        self._send_fields = send_fields
+        self._emitters: dict[int, Callable[[float], bool]] = {
+            msg_id: self._fast_emitter(encode, fields_framer(cls), add_frame)
+            for msg_id, (cls, encode) in FIELD_ENCODERS.items()}
+        self._emitters.update({msg_id: self._emitter(encode) for msg_id, encode in ENCODERS.items()})
         self._defaults = PROFILES[profile]
         self._interval_s: dict[int, float] = {}
         self._due_s: dict[int, float] = {}
@@ -190,7 +194,7 @@ class Telemetry:
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
         """SET_MESSAGE_INTERVAL: -1 stops, 0 restores the default, > 0 sets the interval."""
-        if (msg_id not in ENCODERS and msg_id not in FIELD_ENCODERS) or math.isnan(interval_us):
+        if msg_id not in self._emitters or math.isnan(interval_us):
             return False
         if interval_us < 0:
             self._interval_s.pop(msg_id, None)
@@ -217,31 +221,45 @@ class Telemetry:
         """REQUEST_MESSAGE: send one now; False when the message is unknown or unavailable."""
         return self._emit(msg_id, now_s)
 
-    def _emit(self, msg_id: int, now_s: float) -> bool:
-        fast = FIELD_ENCODERS.get(msg_id)
-        if fast is not None:
-            values = fast[1](self._vehicle, now_s)
+    def _fast_emitter(self, encode: Callable[[Vehicle, float], tuple | None], frame: Callable[[tuple], bytes],
+                      add: Callable[[bytes], None]) -> Callable[[float], bool]:
+        vehicle = self._vehicle
+
+        def emit(now_s: float) -> bool:
+            values = encode(vehicle, now_s)
             if values is None:
                 return False
-            self._send_fields(fast[0], values)
+            add(frame(values))
             return True
-        encoder = ENCODERS.get(msg_id)
-        msg = encoder(self._vehicle, now_s) if encoder else None
-        if msg is None:
-            return False
-        self._send(msg)
-        return True
+
+        return emit
+
+    def _emitter(self, encode: Encoder) -> Callable[[float], bool]:
+        vehicle, send = self._vehicle, self._send
+
+        def emit(now_s: float) -> bool:
+            msg = encode(vehicle, now_s)
+            if msg is None:
+                return False
+            send(msg)
+            return True
+
+        return emit
+
+    def _emit(self, msg_id: int, now_s: float) -> bool:
+        emit = self._emitters.get(msg_id)
+        return emit is not None and emit(now_s)
 
     def tick(self, now_s: float) -> None:
         """Send every stream that is due."""
         if now_s < self._next_s:
             return
-        due_s, interval_s = self._due_s, self._interval_s
+        due_s, interval_s, emitters = self._due_s, self._interval_s, self._emitters
         for msg_id, due in due_s.items():
             if now_s < due:
                 continue
             interval = interval_s[msg_id]
             due += interval
             due_s[msg_id] = due if due > now_s else now_s + interval
-            self._emit(msg_id, now_s)
+            emitters[msg_id](now_s)
         self._next_s = min(due_s.values(), default=math.inf)

@@ -227,16 +227,17 @@ class Vehicle:
         if msg.coordinate_frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED):
             return  # PX4 ignores other frames
         mask = msg.type_mask
-        pos = None if mask & 0b111 == 0b111 else np.array([msg.x, msg.y, msg.z])
-        vel = None if mask & 0b111000 == 0b111000 else np.array([msg.vx, msg.vy, msg.vz])
-        if vel is not None and msg.coordinate_frame == mavlink.MAV_FRAME_BODY_NED:
-            c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
-            vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
+        pos = None
+        if mask & 0b111 != 0b111 and not (math.isnan(msg.x) and math.isnan(msg.y) and math.isnan(msg.z)):
+            pos = np.array([msg.x, msg.y, msg.z])
+        vel = None
+        if mask & 0b111000 != 0b111000:  # PX4: a NaN velocity component is not controlled
+            vn, ve, vd = (0.0 if math.isnan(c) else c for c in (msg.vx, msg.vy, msg.vz))
+            if msg.coordinate_frame == mavlink.MAV_FRAME_BODY_NED:
+                c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+                vn, ve = c * vn - s * ve, s * vn + c * ve
+            vel = np.array([vn, ve, vd])
         yaw = math.nan if mask & 0x400 else float(msg.yaw)
-        if vel is not None:
-            vel = np.nan_to_num(vel)  # PX4: a NaN velocity component is not controlled
-        if pos is not None and np.isnan(pos).all():
-            pos = None
         if pos is None and vel is None:
             return
         self.setpoint = Setpoint(pos, vel, yaw, now_s)

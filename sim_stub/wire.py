@@ -73,11 +73,12 @@ class Framer:
         crc_extra, msg_id, pack = _plan(type(msg))
         return self._frame(msg_id, crc_extra, pack(msg))
 
-    def frame_fields(self, cls: type, wire_values: tuple) -> bytes:
-        """Frame a message of class cls from its field values already in wire order, arrays flattened
-        (the hot telemetry path: no message object at all)."""
+    def fields_framer(self, cls: type) -> Callable[[tuple], bytes]:
+        """A function framing messages of class cls from field values already in wire order, arrays
+        flattened (the hot telemetry path: no message object at all)."""
         crc_extra, msg_id, _ = _plan(cls)
-        return self._frame(msg_id, crc_extra, cls.unpacker.pack(*wire_values))
+        pack, frame = cls.unpacker.pack, self._frame
+        return lambda wire_values: frame(msg_id, crc_extra, pack(*wire_values))
 
     def _frame(self, msg_id: int, crc_extra: bytes, payload: bytes) -> bytes:
         body = payload.rstrip(b"\x00") or b"\x00"
@@ -106,6 +107,8 @@ class Outbox:
 
     def take(self) -> list[bytes]:
         """All pending datagrams; empties the outbox."""
+        if not self._buf and not self.datagrams:
+            return []
         if self._buf:
             self.datagrams.append(bytes(self._buf))
             self._buf.clear()
