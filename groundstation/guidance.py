@@ -80,9 +80,14 @@ class Guidance:
 
     @property
     def spacing_m(self) -> float:
-        body = self._sample.formation.body_slots_m
-        d = np.linalg.norm(body[:, None] - body[None], axis=-1)
-        return float(d[d > 1e-9].min()) if np.any(d > 1e-9) else 0.0
+        """Spacing of the formation step in force (the first one from time 0), metres."""
+        ref, spacing = self._reference, self.mission.spacing_m
+        for k, st in enumerate(self._steps):
+            if isinstance(st, FormationStep):
+                if ref.step_start_s[k] > self.time_s:
+                    break
+                spacing = st.spacing_m or self.mission.spacing_m
+        return float(spacing)
 
     @property
     def heading_deg(self) -> float:
@@ -129,8 +134,28 @@ class Guidance:
             raise FormationError(f"unknown formation shape {shape!r} (expected one of {', '.join(SHAPES)})")
         if spacing_m is not None and not spacing_m > 0:
             raise FormationError(f"spacing must be a positive number of metres, got {spacing_m}")
+        previous = self._reference, self._steps, self.in_mission, self.time_s
         self._manual(shape, spacing_m, heading_deg, self._sample.center_ne_m, blend=True)
+        closest_m = self._closest_slots_m()
+        if closest_m < self.mission.limits.min_separation_m:
+            self._reference, self._steps, self.in_mission, self.time_s = previous
+            raise FormationError(
+                f"the change to {shape} would bring two slots {closest_m:.1f} m apart "
+                f"(< {self.mission.limits.min_separation_m:g} m minimum separation); try a larger spacing"
+            )
         self._sample = self._reference.at(self.time_s)
+
+    def restart_mission(self) -> None:
+        """A mission run starts: its reference from mission time 0."""
+        self._reference, self._steps, self.in_mission, self.time_s = (
+            self.mission_reference, self.mission.steps, True, 0.0)  # fmt: skip
+
+    def _closest_slots_m(self) -> float:
+        """Smallest distance between two slots of the reference in use, over its whole blend."""
+        ref = self._reference
+        slots = ref.sample(np.linspace(0.0, ref.duration_s, 60)).slots_ne_m  # (T, n, 2)
+        d = np.linalg.norm(slots[:, :, None] - slots[:, None], axis=-1)
+        return float(d[:, *np.triu_indices(ref.n, 1)].min())
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
                 *, blend: bool) -> None:  # fmt: skip
@@ -163,14 +188,13 @@ class Guidance:
         if advance or not self.in_mission:
             self.time_s += dt_s
         s = self._sample = self._reference.at(self.time_s)
+        slot_vel = s.slots_vel_ne_mps if advance or not self.in_mission else np.zeros_like(s.slots_vel_ne_mps)
         known = active & np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_mps).all(axis=1)
         pos_ne = np.where(known[:, None], pos_ned_m[:, :2], s.slots_ne_m)
         if self._vel_cmd_ne is None:
-            self._vel_cmd_ne = np.where(known[:, None], vel_ned_mps[:, :2], s.slots_vel_ne_mps)
-        vel_ne = np.where(
-            known[:, None], self._vel_cmd_ne, s.slots_vel_ne_mps
-        )  # the velocity state: see module doc
-        accel = control_accel(pos_ne, vel_ne, s.slots_ne_m, s.slots_vel_ne_mps, s.formation, self.obstacles_core,
+            self._vel_cmd_ne = np.where(known[:, None], vel_ned_mps[:, :2], slot_vel)
+        vel_ne = np.where(known[:, None], self._vel_cmd_ne, slot_vel)  # the velocity state: see module doc
+        accel = control_accel(pos_ne, vel_ne, s.slots_ne_m, slot_vel, s.formation, self.obstacles_core,
                               self.params)  # fmt: skip
         cmd_ne = velocity_command(vel_ne, accel, dt_s, self.params, s.formation.leader_mask)
         self._vel_cmd_ne = cmd_ne

@@ -70,6 +70,7 @@ class MissionRunner:
     def start(self, spawn: Callable[[Coroutine[Any, Any, None], str], asyncio.Task[Any]]) -> None:
         self.state, self.reason, self._steps_done = "running", "", 0
         self._started_s, self._ended_s = self._station.clock(), None
+        self._station.guidance.restart_mission()
         self._task = spawn(self._run(), "mission")
 
     def pause(self) -> None:

@@ -153,6 +153,11 @@ class Station:
         return list(self._ids)
 
     @property
+    def guidance(self) -> Guidance:
+        """The guidance in use (reference, mission time); the mission runner restarts it."""
+        return self._guidance
+
+    @property
     def link(self) -> FleetLink:
         if self._link is None:
             raise GroundStationError("station not entered (use `async with Station(...)`)")
@@ -397,7 +402,18 @@ class Station:
                 )
         else:
             self._streaming.discard(system_id)
+        if (
+            system_id is None and command != "kill"
+        ):  # "all": whoever is in the air (one may have landed already)
+            action = self._if_in_air(action)
         await self._each(command, system_id, action, checked=True)
+
+    def _if_in_air(self, action: Callable[[int], Awaitable[None]]) -> Callable[[int], Awaitable[None]]:
+        async def run(system_id: int) -> None:
+            if self.link.telemetry(system_id).in_air:
+                await action(system_id)
+
+        return run
 
     async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
         self._telemetry = self.link.all_telemetry()

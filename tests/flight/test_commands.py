@@ -37,14 +37,16 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         assert all(t.mode == "OFFBOARD" for t in flight.truth())
         with pytest.raises(CommandRefused, match="hexagon"):
             await station.set_formation("hexagon")
-        await station.set_formation("square", spacing_m=6.0)
+        with pytest.raises(CommandRefused, match="slots 1.3 m apart"):
+            await station.set_formation("square")  # line -> square at 5 m: two slots would pass too close
+        await station.set_formation("triangle", spacing_m=6.0)
         await asyncio.sleep(survey.limits.transition_s + 4.0)
         snap = station.snapshot()
         pos = np.array([t.pos_ned_m[:2] for t in flight.truth()])
-        assert snap.formation == "square" and snap.spacing_m == pytest.approx(6.0)
+        assert snap.formation == "triangle" and snap.spacing_m == pytest.approx(6.0)
         assert np.linalg.norm(pos - np.array(snap.slots_ned_m), axis=1).max() < 1.0
-        sides = np.linalg.norm(pos[:, None] - pos[None], axis=-1)[np.triu_indices(4, 1)]
-        assert sorted(sides)[:4] == pytest.approx([6.0] * 4, abs=1.0)  # four sides of 6 m
+        base = np.linalg.norm(pos[1] - pos[2])  # triangle: base corners 1, 2 two spacings apart, 3 between
+        assert base == pytest.approx(12.0, abs=1.0) and np.linalg.norm(pos[3] - (pos[1] + pos[2]) / 2) < 1.0
         await station.stop_formation()
         assert all(t.mode == HOLD for t in flight.truth())
         await station.land()

@@ -152,3 +152,21 @@ async def test_the_station_holds_before_the_geofence() -> None:
     assert result.state == "failed" and "geofence" in result.reason, result
     assert all(t.mode == HOLD and not t.landed for t in end), end
     assert furthest_north_m < fence_north_m - 0.5
+
+
+async def test_a_follower_on_low_battery_lands_while_the_others_finish() -> None:
+    survey = mission("survey-line.yaml")
+    async with Flight(survey) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        flight.swarm.inject(
+            4, "low_battery", remaining=0.15
+        )  # under the mission's 20 %, above PX4's own limits
+        assert "(< 20 %): landing" in await wait_event(flight, "vehicle 4 battery")
+        await flight.wait_truth(lambda tr: tr[3].mode == "AUTO.LAND", "vehicle 4 landing")
+        assert all(t.mode == "OFFBOARD" for t in flight.truth()[:3])
+        result = await flight.station.wait_mission()
+        end = flight.truth()
+    assert result.ok, result
+    assert all(t.landed and not t.armed for t in end), end
+    assert end[3].pos_ned_m[1] < -5.0 < min(t.pos_ned_m[1] for t in end[:3])  # 4 came down on the first lane
