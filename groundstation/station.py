@@ -402,9 +402,7 @@ class Station:
                 )
         else:
             self._streaming.discard(system_id)
-        if (
-            system_id is None and command != "kill"
-        ):  # "all": whoever is in the air (one may have landed already)
+        if system_id is None and command != "kill":  # "all": whoever is in the air (some may be down already)
             action = self._if_in_air(action)
         await self._each(command, system_id, action, checked=True)
 
@@ -444,14 +442,15 @@ class Station:
 
     def _positions(self) -> np.ndarray:
         """(N, 3) common NED positions in slot order; NaN rows where unknown."""
-        return np.array(
-            [t.pos_ned_m if (t := self._telemetry.get(i)) and t.pos_ned_m is not None else [np.nan] * 3
-             for i in self._ids], dtype=float)  # fmt: skip
+        return self._rows("pos_ned_m")
 
     def _velocities(self) -> np.ndarray:
-        return np.array(
-            [t.vel_ned_mps if (t := self._telemetry.get(i)) and t.vel_ned_mps is not None else [np.nan] * 3
-             for i in self._ids], dtype=float)  # fmt: skip
+        """(N, 3) NED velocities in slot order; NaN rows where unknown."""
+        return self._rows("vel_ned_mps")
+
+    def _rows(self, field: str) -> np.ndarray:
+        rows = [getattr(self._telemetry[i], field, None) if i in self._telemetry else None for i in self._ids]
+        return np.array([[np.nan] * 3 if r is None else r for r in rows], dtype=float)
 
     def _tick(self, tick: Tick) -> None:
         now = self._clock()
@@ -469,9 +468,8 @@ class Station:
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing)
             cmd = out.vel_ned_mps.copy()
             actions += self._failsafe.restrict(cmd, pos, vel, self._streaming)
-            for (
-                action
-            ) in actions:  # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last)
+            # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last one on its own)
+            for action in actions:
                 if action.kind == "hold_all":
                     cmd[:] = 0.0
                 elif action.kind != "note":
