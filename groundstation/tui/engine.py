@@ -38,6 +38,7 @@ class EngineThread:
         self._stop: asyncio.Event | None = None
         self._thread = threading.Thread(target=self._main, name="groundstation-engine", daemon=True)
         self._ready: concurrent.futures.Future[None] = concurrent.futures.Future()
+        self._commands: set[asyncio.Task[Any]] = set()  # command tasks on the engine's loop
         self._error: BaseException | None = None  # raised by the station after it started (re-raised on exit)
 
     @property
@@ -80,6 +81,9 @@ class EngineThread:
                 self._station = station
                 self._ready.set_result(None)
                 await self._stop.wait()
+                for task in list(self._commands):  # commands still running end before the station does
+                    task.cancel()
+                await asyncio.gather(*self._commands, return_exceptions=True)
         except BaseException as exc:  # noqa: BLE001 - handed to the thread that entered us
             if self._ready.done():
                 self._error = exc
@@ -97,7 +101,17 @@ class EngineThread:
     # -- commands: run on the engine's loop, awaited from the caller's ------------------------------------
 
     async def _on_engine(self, coro: Coroutine[Any, Any, Any]) -> Any:
-        return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coro, self._loop))
+        return await asyncio.wrap_future(asyncio.run_coroutine_threadsafe(self._command(coro), self._loop))
+
+    async def _command(self, coro: Coroutine[Any, Any, Any]) -> Any:
+        """On the engine's loop: run one command, known to :meth:`_run` until it ends."""
+        task = asyncio.current_task()
+        assert task is not None
+        self._commands.add(task)
+        try:
+            return await coro
+        finally:
+            self._commands.discard(task)
 
     async def connect(self, timeout_s: float = 15.0) -> None:
         await self._on_engine(self.station.connect(timeout_s))
