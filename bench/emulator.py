@@ -24,9 +24,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from sim_stub import SwarmProcess, free_port_blocks  # noqa: E402
+from sim_stub import SwarmProcess, free_port_blocks
 
 SETPOINT_HZ = 20.0
 GPI_HZ = 50.0
@@ -122,7 +122,8 @@ def measure(count: int, warmup_s: float, seconds: float) -> dict:
         # The load generator stands in for a ground station on another machine: run it at a lower priority
         # so that it competes less with the emulator for the 2 cores.
         gen = subprocess.Popen([sys.executable, __file__, "--loadgen", f"{gcs},{veh},{count},{warmup_s},{seconds}"],
-                               stdout=subprocess.PIPE, text=True, preexec_fn=lambda: os.nice(10))
+                               stdout=subprocess.PIPE, text=True)
+        os.setpriority(os.PRIO_PROCESS, gen.pid, 10)
         time.sleep(warmup_s)
         swarm.reset_statistics()
         before, cpu0 = swarm.statistics(), cpu_s(swarm.pid)

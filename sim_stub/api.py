@@ -12,7 +12,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Self
 
 from sim_stub.control import ControlClient
 from sim_stub.swarm import SwarmConfig, SwarmEngine
@@ -78,7 +78,7 @@ class SwarmHandle:
                 raise TimeoutError(f"{what} not reached in {timeout_s} s; truth: {truth}")
             time.sleep(0.05)
 
-    def __enter__(self) -> SwarmHandle:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -115,7 +115,7 @@ class Swarm(SwarmHandle):
         try:
             engine = SwarmEngine(self.config)
             await engine.open()
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - handed to the starting thread
             ready.set_exception(exc)
             return
         self._engine = engine
@@ -138,7 +138,7 @@ class Swarm(SwarmHandle):
         def call() -> None:
             try:
                 future.set_result(fn(*args, **kwargs))
-            except BaseException as exc:  # handed to the caller
+            except BaseException as exc:  # noqa: BLE001 - handed to the calling thread
                 future.set_exception(exc)
 
         self._loop.call_soon_threadsafe(call)

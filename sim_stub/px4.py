@@ -93,7 +93,7 @@ PARAM_NAMES: tuple[str, ...] = tuple(PARAMS)
 OFFBOARD_LOSS_MODES = {0: "POSCTL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO.RTL", 4: "AUTO.LAND", 5: "AUTO.LOITER"}
 
 
-def param_to_wire(value: float | int, is_int: bool) -> float:
+def param_to_wire(value: float, is_int: bool) -> float:
     """PARAM_VALUE.param_value: floats as is, PX4 int32 parameters bytewise in the float."""
     if is_int:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]

@@ -400,7 +400,7 @@ class SwarmEngine:
         detail = ", ".join(f"{k}={v}" for k, v in params.items())
         self._log(system_id, f"fault {fault}" + (f" ({detail})" if detail else ""))
 
-    def set_param(self, system_id: int, name: str, value: float | int) -> None:
+    def set_param(self, system_id: int, name: str, value: float) -> None:
         """Set a PX4 parameter of one vehicle, as PARAM_SET would."""
         if name not in px4.PARAMS:
             raise ValueError(f"unknown parameter {name!r}")

@@ -80,7 +80,7 @@ def global_position_int(v: Vehicle, now_s: float) -> tuple | None:
         return None
     r = v.report
     vn, ve, vd = r.vel_ned_mps
-    return (_ms(v, now_s), int(round(r.lat_deg * 1e7)), int(round(r.lon_deg * 1e7)), int(r.alt_m * 1000),
+    return (_ms(v, now_s), round(r.lat_deg * 1e7), round(r.lon_deg * 1e7), int(r.alt_m * 1000),
             int((r.alt_m - v.home_amsl_m()) * 1000), int(vn * 100), int(ve * 100), int(vd * 100),
             int(math.degrees(r.yaw_rad) * 100) % 36000)
 
@@ -113,7 +113,7 @@ def gps_raw_int(v: Vehicle, now_s: float) -> M.MAVLink_message:
     cog = int(math.degrees(math.atan2(r.vel_ned_mps[1], r.vel_ned_mps[0])) * 100) % 36000
     return M.MAVLink_gps_raw_int_message(
         int(now_s * 1e6), M.GPS_FIX_TYPE_3D_FIX if ok else M.GPS_FIX_TYPE_NO_FIX,
-        int(round(r.lat_deg * 1e7)) if ok else 0, int(round(r.lon_deg * 1e7)) if ok else 0,
+        round(r.lat_deg * 1e7) if ok else 0, round(r.lon_deg * 1e7) if ok else 0,
         int(r.alt_m * 1000) if ok else 0, 70 if ok else 0xFFFF, 100 if ok else 0xFFFF, int(speed * 100), cog,
         10 if ok else 0)
 
@@ -128,7 +128,7 @@ def home_position(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
     home = v.frame.geodetic_of_local(v.home_local_m)
     lat, lon, alt = home.lat_deg, home.lon_deg, home.alt_m
     x, y, z = (float(c) for c in v.home_local_m)
-    return M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
+    return M.MAVLink_home_position_message(round(lat * 1e7), round(lon * 1e7), int(alt * 1000),
                                            x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
 
 

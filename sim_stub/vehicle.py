@@ -394,7 +394,7 @@ class Vehicle:
             self.set_param(name, px4.param_from_wire(msg.param_value, msg.param_type))
         self._send(self.param_value_message(name))
 
-    def set_param(self, name: str, value: float | int) -> None:
+    def set_param(self, name: str, value: float) -> None:
         """Set a parameter (typed as PX4 declares it) and log it."""
         spec = px4.PARAMS[name]
         self.params[name] = int(value) if spec.is_int else float(value)

@@ -12,7 +12,8 @@ from sim_stub import SwarmProcess, free_port_blocks
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "sim_stub", *args], capture_output=True, text=True, timeout=30)
+    return subprocess.run([sys.executable, "-m", "sim_stub", *args], capture_output=True, text=True, timeout=30,
+                          check=False)
 
 
 def test_refuses_a_taken_port_with_one_clear_line():

@@ -9,9 +9,9 @@ from collections.abc import Iterator
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from sim_stub import Swarm  # noqa: E402
+from sim_stub import Swarm
 
 M = mavutil.mavlink
 FAST = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 1.5, "COM_DISARM_LAND": 1.0, "MIS_TAKEOFF_ALT": 5.0,

@@ -94,6 +94,15 @@ async def take_off(swarm: Swarm, drone: Drone, system_id: int) -> None:
                      and abs(t.vel_ned_mps[2]) < 0.1, 15, "takeoff to 5 m")
 
 
+@asynccontextmanager
+async def one_airborne(make_swarm) -> AsyncIterator[tuple[Swarm, Drone]]:
+    """A one-vehicle swarm, its MAVSDK ground station, and the vehicle hovering at 5 m."""
+    swarm = make_swarm(1, params=FAST)
+    async with ground_station(swarm) as drones:
+        await take_off(swarm, drones[1], 1)
+        yield swarm, drones[1]
+
+
 async def test_four_vehicles_discovered_by_system_id_and_healthy(make_swarm):
     swarm = make_swarm(4)
     async with ground_station(swarm, timeout_s=3.0) as drones:
@@ -129,10 +138,7 @@ async def test_takeoff_then_offboard_velocity_moves_truth_at_commanded_velocity(
 
 
 async def test_offboard_loss_holds_position_and_mavsdk_reports_hold(make_swarm):
-    swarm = make_swarm(1, params=FAST)
-    async with ground_station(swarm) as drones:
-        drone = drones[1]
-        await take_off(swarm, drone, 1)
+    async with one_airborne(make_swarm) as (swarm, drone):
         await drone.offboard.set_velocity_ned(VelocityNedYaw(1.5, 0.0, 0.0, 0.0))
         await drone.offboard.start()
         await asyncio.sleep(1.5)
@@ -152,10 +158,7 @@ async def test_offboard_loss_holds_position_and_mavsdk_reports_hold(make_swarm):
 
 
 async def test_land_then_auto_disarm(make_swarm):
-    swarm = make_swarm(1, params=FAST)
-    async with ground_station(swarm) as drones:
-        drone = drones[1]
-        await take_off(swarm, drone, 1)
+    async with one_airborne(make_swarm) as (swarm, drone):
         await drone.action.land()
         landed = await wait_truth(swarm, 1, lambda t: not t.armed, 15, "auto-disarm after landing")
         assert landed.landed and landed.altitude_m == pytest.approx(0.0, abs=0.01)
@@ -181,10 +184,7 @@ async def test_arming_refused_before_gps_lock_with_reason(make_swarm):
 
 
 async def test_kill_drops_the_vehicle(make_swarm):
-    swarm = make_swarm(1, params=FAST)
-    async with ground_station(swarm) as drones:
-        drone = drones[1]
-        await take_off(swarm, drone, 1)
+    async with one_airborne(make_swarm) as (swarm, drone):
         await drone.action.kill()
         falling = swarm.vehicle(1)
         assert not falling.armed

@@ -9,9 +9,9 @@ from collections.abc import Iterator
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # PX4 speaks MAVLink 2
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from sim_stub import Swarm  # noqa: E402
+from sim_stub import Swarm
 
 
 @pytest.fixture
