@@ -63,32 +63,34 @@ def load_generator(gcs_base: int, vehicle_base: int, count: int, warmup_s: float
         socks[i].sendto(msg.pack(mav), dests[i])
         mav.seq = (mav.seq + 1) & 0xFF
 
+    # Each vehicle's setpoint and heartbeat timers run at their own phase, as MAVSDK's per-vehicle timers do.
     start = time.monotonic()
-    next_sp, next_hb = start, start
-    commanded = False
+    next_sp = [start + 0.5 + i / count / SETPOINT_HZ for i in range(count)]
+    next_hb = [start + i / count for i in range(count)]
+    commanded = [False] * count
     sent = frames = 0
     gpi: dict[int, int] = {}
     measuring = False
     while (now := time.monotonic()) < start + warmup_s + seconds:
         if not measuring and now >= start + warmup_s:
             measuring, sent, frames, gpi = True, 0, 0, {}
-        if now >= next_hb:
-            next_hb += 1.0
-            for i in range(count):
-                send(i, mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        if now >= next_sp:
-            next_sp += 1.0 / SETPOINT_HZ
-            for i in range(count):
+        for i in range(count):
+            if now >= next_hb[i]:
+                next_hb[i] += 1.0
+                send(i, mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                          0, 0, 0, 3))
+            if now >= next_sp[i]:
+                next_sp[i] += 1.0 / SETPOINT_HZ
                 send(i, mavlink.MAVLink_set_position_target_local_ned_message(
                     int((now - start) * 1000), i + 1, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_MASK,
                     0, 0, 0, 1.0, 0.0, -0.5, 0, 0, 0, 0.0, 0.0))
-            sent += count
-            if not commanded and now > start + 0.5:  # setpoints are streaming: arm, then OFFBOARD
-                commanded = True
-                for i in range(count):
+                sent += 1
+                if not commanded[i]:  # setpoints are streaming: arm, then OFFBOARD
+                    commanded[i] = True
                     send(i, mavlink.MAVLink_command_long_message(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
                     send(i, mavlink.MAVLink_command_long_message(i + 1, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0))
-        for key, _ in sel.select(timeout=max(0.0, min(next_sp, next_hb) - time.monotonic())):
+        wake = min(min(next_sp), min(next_hb))
+        for key, _ in sel.select(timeout=max(0.0, wake - time.monotonic())):
             while True:
                 try:
                     data = key.fileobj.recv(65536)
@@ -151,7 +153,7 @@ def measure(count: int, warmup_s: float, seconds: float) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", default="16,32,64,96,128", help="swarm sizes to try, ascending")
+    parser.add_argument("--sizes", default="16,32,48,64,80,96,128", help="swarm sizes to try, ascending")
     parser.add_argument("--seconds", type=float, default=8.0, help="measuring window per size")
     parser.add_argument("--warmup", type=float, default=3.0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
