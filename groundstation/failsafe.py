@@ -192,10 +192,11 @@ class FailsafeMonitor:
         self.min_separation_seen_m = (
             self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
         )
-        for a, b in zip(*iu, strict=True):
+        close = dist[iu] < self._limits.min_separation_m
+        for a, b in zip(iu[0][close], iu[1][close], strict=True):
             i, j = self._ids[flying[a]], self._ids[flying[b]]
             pair = frozenset((i, j))
-            if dist[a, b] >= self._limits.min_separation_m or pair in self._pairs:
+            if pair in self._pairs:
                 continue
             if i not in streaming or j not in streaming:
                 continue

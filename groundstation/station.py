@@ -25,19 +25,18 @@ import numpy as np
 from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
 from groundstation.failsafe import FailsafeAction, FailsafeMonitor
 from groundstation.flightlog import FlightLogWriter
-from groundstation.guidance import Guidance
+from groundstation.guidance import Guidance, GuidanceOutput
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.convert import geodetic_origin
 from groundstation.mission.schema import Mission
 from groundstation.runner import RUNNING, MissionRunner
+from groundstation.snapshots import Scene, TickFrame, build_snapshot, max_finite
 from groundstation.state import (
     Event,
     LinkStatus,
     MissionResult,
-    Role,
     StationSnapshot,
-    VehicleSnapshot,
 )
 
 __all__ = ["COMMANDS", "MissionResult", "Station"]
@@ -93,7 +92,12 @@ class Station:
         self._telemetry: dict[int, VehicleTelemetry] = {}
         self._last_tick_s: float | None = None
         self._max_formation_error_m: float | None = None
-        self._snapshot = self._build_snapshot(self._clock(), None)
+        self._frame = TickFrame(
+            self._clock(), {}, tuple(LinkStatus.NOT_CONNECTED for _ in self._ids), (None,) * len(self._ids),
+            self._guidance.sample.slots_ne_m, None, self._guidance.formation_name, self._guidance.spacing_m,
+            self._guidance.heading_deg, False, None)  # fmt: skip
+        self._snapshot_of: TickFrame | None = None
+        self._snapshot: StationSnapshot | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------------------
 
@@ -164,9 +168,17 @@ class Station:
         return self._link
 
     def snapshot(self) -> StationSnapshot:
-        """Cheap, immutable picture of the whole station (rebuilt every tick, events appended)."""
+        """Immutable picture of the whole station as of the last tick (built once per tick, on demand)."""
+        frame = self._frame
+        if self._snapshot_of is not frame:
+            self._snapshot, self._snapshot_of = build_snapshot(frame, self._scene()), frame
         return replace(self._snapshot, events=tuple(self._events), loop=self._loop.statistics(),
                        mission_step=self._runner.step_text, mission_state=self._runner.state)  # fmt: skip
+
+    def _scene(self) -> Scene:
+        g, f = self._guidance, self._failsafe
+        return Scene(tuple(self._ids), frozenset(self._leaders), g.path_ne_tuple(), g.obstacles,
+                     f.fence_polygon_ne, f.fence_radius_m)  # fmt: skip
 
     def reset_statistics(self) -> None:
         """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
@@ -482,7 +494,7 @@ class Station:
             self._track_formation_error(out.slot_error_m, active)
         for action in actions:
             self._apply_failsafe(action)
-        self._snapshot = self._build_snapshot(now, out)
+        self._frame = frame = self._tick_frame(now, out)
         if self._log is not None:
             self._log.tick(
                 now,
@@ -490,19 +502,37 @@ class Station:
                 pos_ned_m=pos,
                 vel_ned_mps=vel,
                 cmd_ned_mps=None if out is None else cmd,
-                slots_ned_m=self._snapshot.slots_ned_m,
-                formation=self._snapshot.formation,
+                slots_ned_m=frame.slots_ne_m,
+                formation=frame.formation,
                 streaming=sorted(self._streaming),
-                min_separation_m=self._snapshot.min_separation_m,
-                formation_error_m=self._snapshot.formation_error_m,
+                min_separation_m=frame.min_separation_m,
+                formation_error_m=None if out is None else max_finite(out.slot_error_m),
                 lateness_s=tick.lateness_s,
             )
+
+    def _tick_frame(self, now: float, out: GuidanceOutput | None) -> TickFrame:
+        g = self._guidance
+        return TickFrame(
+            time_s=now,
+            telemetry=self._telemetry,
+            links=tuple(self._failsafe.status(i) for i in self._ids),
+            setpoint_age_s=tuple(
+                self.link.setpoint_age_s(i) if i in self._streaming else None for i in self._ids
+            ),
+            slots_ne_m=g.sample.slots_ne_m,
+            slot_error_m=None if out is None else out.slot_error_m,
+            formation=g.formation_name,
+            spacing_m=g.spacing_m,
+            heading_deg=g.heading_deg,
+            formation_active=self._formation_active,
+            min_separation_m=self._failsafe.min_separation_now_m,
+        )
 
     def _track_formation_error(self, slot_error_m: np.ndarray, active: np.ndarray) -> None:
         """Largest formation error seen while the mission holds a settled formation (not during transitions)."""
         if not self._runner.advancing:
             return
-        err = _max_finite(slot_error_m[active])
+        err = max_finite(slot_error_m[active])
         if err is not None and self._guidance.settled():
             self._max_formation_error_m = max(err, self._max_formation_error_m or 0.0)
 
@@ -619,44 +649,6 @@ class Station:
             with contextlib.suppress(Exception):
                 self._on_event(event)
 
-    def _build_snapshot(self, now: float, out: Any) -> StationSnapshot:
-        slot_err = out.slot_error_m if out is not None else None
-        vehicles = tuple(self._vehicle_snapshot(now, k, sid, slot_err) for k, sid in enumerate(self._ids))
-        g = self._guidance
-        return StationSnapshot(
-            time_s=now,
-            vehicles=vehicles,
-            formation=g.formation_name,
-            formation_active=self._formation_active,
-            spacing_m=g.spacing_m,
-            heading_deg=g.heading_deg,
-            slots_ned_m=g.slots_ne_tuple(),
-            leader_path_ned_m=g.path_ne_tuple(),
-            obstacles=g.obstacles,
-            geofence_ned_m=self._failsafe.fence_polygon_ne,
-            geofence_radius_m=self._failsafe.fence_radius_m,
-            min_separation_m=self._failsafe.min_separation_now_m,
-            formation_error_m=None if slot_err is None else _max_finite(slot_err),
-        )
-
-    def _vehicle_snapshot(self, now: float, k: int, sid: int, slot_err: np.ndarray | None) -> VehicleSnapshot:
-        role = Role.LEADER if sid in self._leaders else Role.FOLLOWER
-        t = self._telemetry.get(sid)
-        if t is None:
-            return VehicleSnapshot(system_id=sid, role=role, slot=k)
-        pos = None if t.pos_ned_m is None else tuple(float(x) for x in t.pos_ned_m)
-        err = None if slot_err is None or not np.isfinite(slot_err[k]) else float(slot_err[k])
-        return VehicleSnapshot(
-            system_id=sid, role=role, slot=k, link=self._failsafe.status(sid), link_age_s=t.link_age_s(now),
-            flight_mode=t.flight_mode, armed=t.armed, landed_state=t.landed_state, in_air=t.in_air,
-            health_ok=t.health_ok, health_detail=t.health_detail, battery_pct=t.battery_pct, gps_fix=t.gps_fix,
-            gps_satellites=t.gps_satellites, pos_ned_m=pos,
-            vel_ned_mps=None if t.vel_ned_mps is None else tuple(float(x) for x in t.vel_ned_mps),
-            yaw_deg=t.yaw_deg, altitude_m=None if pos is None else -pos[2], slot_error_m=err,
-            setpoint_age_s=self.link.setpoint_age_s(sid) if sid in self._streaming else None,
-            last_status_text=t.last_status_text,
-        )  # fmt: skip
-
 
 async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id: int) -> None:
     """``action(system_id)``, tried again when the vehicle never answered (lost packets; MAVSDK gave up after
@@ -675,8 +667,3 @@ def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | N
         if bad(i):
             return f"vehicle {i} {what}"
     return None
-
-
-def _max_finite(values: np.ndarray) -> float | None:
-    finite = values[np.isfinite(values)]
-    return float(finite.max()) if finite.size else None
