@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import csv
+import json
 import socket
 import subprocess
 import sys
 import time
 
-from sim_stub import SwarmProcess, free_port_blocks
+from sim_stub import Swarm, SwarmProcess, free_port_blocks
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -51,3 +52,16 @@ def test_subprocess_serves_truth_faults_and_log_then_stops_cleanly(tmp_path):
         assert any(row["faults"] == "refuse_arming" and row["system_id"] == "12" for row in rows)
         assert any("vehicle 12: fault refuse_arming" in line for line in swarm.log_lines)
     assert swarm.returncode == 0
+
+
+def test_in_process_swarm_writes_jsonl_truth_and_frees_its_ports(tmp_path):
+    gcs, veh = free_port_blocks(2)
+    log_path = tmp_path / "truth.jsonl"
+    with Swarm(count=2, gcs_base_port=gcs, vehicle_base_port=veh, truth_log=str(log_path), truth_log_hz=20) as swarm:
+        swarm.wait_until(lambda truth: truth[0].time_s > 1.2, 5, "1.2 s of emulation")
+        rows = [json.loads(line) for line in log_path.read_text().splitlines()]
+        assert {row["system_id"] for row in rows} == {1, 2}
+        assert rows[-1]["pos_ned_m"] in ([0.0, 0.0, 0.0], [0.0, 3.0, 0.0]) and rows[-1]["mode"] == "AUTO.LOITER"
+    for port in (veh, veh + 1):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
+            again.bind(("127.0.0.1", port))  # released on exit

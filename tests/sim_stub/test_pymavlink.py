@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import struct
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -87,3 +88,30 @@ def test_message_interval_changes_the_stream_rate(link):
                                mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
     home = recv(conn, "HOME_POSITION")
     assert home.latitude == pytest.approx(473977420, abs=2) and home.altitude == pytest.approx(488000, abs=5)
+
+
+def test_position_setpoints_fly_to_the_local_ned_point(link):
+    swarm, conn = link
+    swarm.set_param(2, "MPC_TKO_SPEED", 3.0)
+    position_mask = 0b110111111000  # use x, y, z only (MAVSDK's set_position_ned uses yaw too)
+
+    def setpoint() -> None:
+        conn.mav.set_position_target_local_ned_send(0, 2, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, position_mask,
+                                                    4.0, -3.0, -6.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    setpoint()
+    conn.set_mode("OFFBOARD")
+    assert recv(conn, "COMMAND_ACK", command=mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0
+    conn.mav.command_long_send(2, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    for _ in range(150):  # 10 Hz for up to 15 s
+        setpoint()
+        truth = swarm.vehicle(2)
+        if truth.pos_ned_m == pytest.approx((4.0, 0.0, -6.0), abs=0.2):
+            break
+        time.sleep(0.1)
+    assert truth.mode == "OFFBOARD" and truth.armed
+    assert truth.pos_ned_m == pytest.approx((4.0, 0.0, -6.0), abs=0.2)  # local (4, -3, -6) from a home 3 m east
+    while conn.recv_match(blocking=False) is not None:  # drop what queued up during the flight
+        pass
+    local = recv(conn, "LOCAL_POSITION_NED")
+    assert (local.x, local.y, local.z) == pytest.approx((4.0, -3.0, -6.0), abs=0.3)
