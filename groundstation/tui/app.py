@@ -105,7 +105,7 @@ class GroundStationApp(App[None]):
         if snap is not self._snap:
             self._snap = snap
             self._fleet.show(snap)
-            self._map.show(snap)
+            self._map.show(snap, self.selected_id)
             self._log.show(snap)
             formation = (snap.formation, snap.spacing_m, snap.heading_deg)
             if formation != self._formation:  # only on a change, so the operator's own pick stays until then
@@ -144,6 +144,8 @@ class GroundStationApp(App[None]):
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
         self._refresh_buttons()
+        if self._snap is not None:
+            self._map.show(self._snap, self.selected_id)
 
     # -- commands up --------------------------------------------------------------------------------------------
 

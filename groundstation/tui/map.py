@@ -24,6 +24,7 @@ STYLE_COLLISION = Style(color="red")
 STYLE_SLOT = Style(color="green")
 STYLE_ROLE = {Role.LEADER: Style(color="yellow", bold=True), Role.FOLLOWER: Style(color="cyan", bold=True)}
 STYLE_LOST = Style(color="red", bold=True, reverse=True)
+STYLE_SELECTED = Style(underline=True)  # the vehicle the per-vehicle commands target
 
 
 def _extent_points(snap: StationSnapshot) -> Iterable[tuple[float, float]]:
@@ -80,7 +81,9 @@ def _polyline(
         canvas.line(x0, y0, x1, y1, style, every=every)
 
 
-def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[BrailleCanvas, float]:
+def draw_map(
+    snap: StationSnapshot, cols: int, rows: int, selected_id: int | None = None
+) -> tuple[BrailleCanvas, float]:
     """Draw ``snap`` on a ``cols`` x ``rows`` cell canvas; returns the canvas and the metres per cell column."""
     canvas = BrailleCanvas(cols, rows)
     proj = MapProjection(list(_extent_points(snap)), canvas.width_dots, canvas.height_dots)
@@ -97,7 +100,8 @@ def draw_map(snap: StationSnapshot, cols: int, rows: int) -> tuple[BrailleCanvas
         canvas.text(*proj(n, e), "+", STYLE_SLOT)
     for v in snap.vehicles:
         if v.pos_ned_m is not None:
-            canvas.text(*proj(v.pos_ned_m[0], v.pos_ned_m[1]), str(v.system_id), _vehicle_style(v))
+            style = _vehicle_style(v) + (STYLE_SELECTED if v.system_id == selected_id else Style())
+            canvas.text(*proj(v.pos_ned_m[0], v.pos_ned_m[1]), str(v.system_id), style)
     return canvas, 2 * proj.metres_per_dot
 
 
@@ -116,11 +120,13 @@ class MapView(Widget):
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__(id=id)
         self._snap: StationSnapshot | None = None
+        self._selected_id: int | None = None
         self._strips: list[Strip] = [Strip([Segment("no positions yet", Style(dim=True))])]
         self.border_title = "Map  N\u2191"
 
-    def show(self, snap: StationSnapshot) -> None:
+    def show(self, snap: StationSnapshot, selected_id: int | None = None) -> None:
         self._snap = snap
+        self._selected_id = selected_id
         self._redraw()
 
     def on_resize(self) -> None:
@@ -129,7 +135,9 @@ class MapView(Widget):
     def _redraw(self) -> None:
         if self._snap is None or next(iter(_extent_points(self._snap)), None) is None:
             return
-        canvas, metres_per_col = draw_map(self._snap, self.content_size.width, self.content_size.height)
+        canvas, metres_per_col = draw_map(
+            self._snap, self.content_size.width, self.content_size.height, self._selected_id
+        )
         base = self.rich_style
         self._strips = [
             Strip([Segment(text, base + style if style else base) for text, style in runs])
