@@ -418,7 +418,8 @@ class SwarmEngine:
                 ("link_down", link.down), ("packet_loss", bool(link.loss_up_pct or link.loss_down_pct)),
                 ("latency", bool(link.latency_ms or link.jitter_ms)), ("gps_loss", v.faults.gps_lost),
                 ("telemetry_freeze", v.faults.telemetry_frozen), ("refuse_arming", v.faults.arming_refusal is not None),
-                ("rebooting", self._reboot_until[i] is not None)) if on]
+                ("rebooting", self._reboot_until[i] is not None),
+                ("low_battery", v.battery_remaining < float(v.params["BAT_LOW_THR"]))) if on]
             out.append(VehicleTruth(
                 time_s=round(now, 4), system_id=v.system_id,
                 pos_ned_m=tuple(float(c) for c in state.pos_ned_m[i]),

@@ -42,7 +42,7 @@ def _ms(v: Vehicle, now_s: float) -> int:
 
 def heartbeat(v: Vehicle, now_s: float) -> M.MAVLink_message:
     base = BASE_MODE | (M.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0)
-    status = M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY
+    status = (M.MAV_STATE_CRITICAL if v.failsafe else M.MAV_STATE_ACTIVE) if v.armed else M.MAV_STATE_STANDBY
     return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base, px4.custom_mode(v.mode),
                                        status, 3)
 

@@ -127,6 +127,7 @@ class Vehicle:
         self.has_flown = False
         self.landed_since_s: float | None = None
         self.reboot_requested = False
+        self.failsafe: str | None = None  # the active failsafe, until disarmed
         self.out = Outputs()
         self.pos_local_m = np.zeros(3)
         self.vel_ned_mps = np.zeros(3)
@@ -186,8 +187,14 @@ class Vehicle:
             self.target_local_m = self.pos_local_m.copy()
             self.cruise_mps = None
 
+    def _failsafe(self, reason: str, mode: str, now_s: float, severity: int = SEV_CRITICAL) -> None:
+        self.statustext(severity, reason)
+        self.failsafe = reason
+        self._set_mode(mode, now_s)
+
     def _disarm(self, reason: str) -> None:
         self.armed = False
+        self.failsafe = None
         self.out = Outputs()
         self._log(self.system_id, f"disarmed ({reason})")
 
@@ -427,25 +434,23 @@ class Vehicle:
         return self.out
 
     def _failsafes(self, now_s: float) -> None:
+        params = self.params
         if self.mode == "OFFBOARD" and not self._setpoint_fresh(now_s):
-            action = px4.OFFBOARD_LOSS_MODES.get(int(self.params["COM_OBL_RC_ACT"]), "AUTO.LOITER")
+            action = px4.OFFBOARD_LOSS_MODES.get(int(params["COM_OBL_RC_ACT"]), "AUTO.LOITER")
             label = {"AUTO.LOITER": "Hold", "AUTO.LAND": "Land", "AUTO.RTL": "Return"}.get(action, "Position")
-            self.statustext(SEV_WARNING, f"Failsafe: offboard control lost, activating {label}")
-            self._set_mode(action, now_s)
-        if self.faults.gps_lost and not self.on_ground and self.mode not in ("AUTO.LAND",):
-            self.statustext(SEV_CRITICAL, "Failsafe: GPS lost, no global position, landing")
-            self._set_mode("AUTO.LAND", now_s)
-        if not self.on_ground and self.mode not in ("AUTO.LAND", "AUTO.RTL"):
-            if self.battery_remaining < float(self.params["BAT_EMERGEN_THR"]):
-                self.statustext(SEV_CRITICAL, "Emergency battery level! Landing")
-                self._set_mode("AUTO.LAND", now_s)
-            elif (self.battery_remaining < float(self.params["BAT_CRIT_THR"])
-                  and int(self.params["COM_LOW_BAT_ACT"]) in (1, 3) and self.home_local_m is not None):
-                self.statustext(SEV_CRITICAL, "Critical battery level! Returning to launch")
-                self._set_mode("AUTO.RTL", now_s)
-            elif self.battery_remaining < float(self.params["BAT_CRIT_THR"]) and int(self.params["COM_LOW_BAT_ACT"]) == 2:
-                self.statustext(SEV_CRITICAL, "Critical battery level! Landing")
-                self._set_mode("AUTO.LAND", now_s)
+            self._failsafe(f"Failsafe: offboard control lost, activating {label}", action, now_s, SEV_WARNING)
+        if self.on_ground or self.mode == "AUTO.LAND":
+            return
+        if self.faults.gps_lost:
+            self._failsafe("Failsafe: GPS lost, no global position, landing", "AUTO.LAND", now_s)
+        elif self.battery_remaining < float(params["BAT_EMERGEN_THR"]):
+            self._failsafe("Emergency battery level! Landing", "AUTO.LAND", now_s)
+        elif self.battery_remaining < float(params["BAT_CRIT_THR"]) and self.mode != "AUTO.RTL":
+            action = int(params["COM_LOW_BAT_ACT"])
+            if action in (1, 3) and self.home_local_m is not None:
+                self._failsafe("Critical battery level! Returning to launch", "AUTO.RTL", now_s)
+            elif action == 2:
+                self._failsafe("Critical battery level! Landing", "AUTO.LAND", now_s)
 
     def _auto_disarm(self, now_s: float) -> None:
         if not self.landed:
