@@ -179,6 +179,15 @@ async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
         swarm.inject(13, "allow_arming")
 
 
+async def test_kill_stops_the_motors_at_once(swarm: Swarm) -> None:
+    async with FleetLink(specs_of(swarm)) as fleet:
+        await fleet.connect(timeout_s=10, require_healthy=True)
+        await fleet.arm(13)
+        await fleet.kill(13)
+        await truth_until(swarm, 13, lambda t: not t.armed, 2, "motors off")
+        await fleet.wait_until(lambda t: not t.armed, 13, 3, "shown disarmed")
+
+
 async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm: Swarm) -> None:
     velocities = {11: (0.0, 1.0, 0.0), 14: (1.0, 0.0, 0.0)}  # NED m/s: 11 flies east, 14 north
     flyers = list(velocities)
