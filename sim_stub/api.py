@@ -14,7 +14,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, Self
 
-from sim_stub.control import ControlClient
+from sim_stub.control import ControlClient, dispatch
 from sim_stub.swarm import SwarmConfig, SwarmEngine
 from sim_stub.truth import VehicleTruth
 
@@ -145,8 +145,6 @@ class Swarm(SwarmHandle):
         return future.result(timeout=10)
 
     def _call(self, op: str, **fields: Any) -> Any:
-        from sim_stub.control import dispatch
-
         return self.run_in_loop(dispatch, self.engine, {"op": op, **fields})
 
     def stop(self) -> None:

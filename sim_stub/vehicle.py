@@ -106,7 +106,8 @@ class Vehicle:
         self._log = log
         self.params: dict[str, float | int] = {n: s.default for n, s in px4.PARAMS.items()}
         self.params["MAV_SYS_ID"] = system_id
-        self.params.update(params or {})
+        for name, value in (params or {}).items():  # typed as PX4 declares them (CLI values arrive as floats)
+            self.params[name] = int(value) if px4.PARAMS[name].is_int else float(value)
         self.faults = Faults()
         self.battery_remaining = 1.0  # fraction
         self.reset(boot_time_s, gps_lock_delay_s)
