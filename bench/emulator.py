@@ -176,12 +176,14 @@ def main() -> None:
     per_vehicle = ((rows[-1]["rss_mb"] - baseline["rss_mb"]) / (rows[-1]["vehicles"] - baseline["vehicles"])
                    if len(rows) > 1 else baseline["rss_mb"] / baseline["vehicles"])
     summary = {"max_real_time_vehicles": best["vehicles"] if best else 0, "memory_per_vehicle_mb": round(per_vehicle, 3),
-               "cpu_count": os.cpu_count(), "setpoint_hz": SETPOINT_HZ, "physics_hz": PHYSICS_HZ, "runs": rows}
+               "cpu_count": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2),
+               "setpoint_hz": SETPOINT_HZ, "physics_hz": PHYSICS_HZ, "runs": rows}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"max vehicles in real time: {summary['max_real_time_vehicles']} (target 64); "
-              f"memory per vehicle: {summary['memory_per_vehicle_mb']} MB")
+              f"memory per vehicle: {summary['memory_per_vehicle_mb']} MB; "
+              f"machine load average {summary['load_average_1min']} on {summary['cpu_count']} cores")
 
 
 if __name__ == "__main__":
