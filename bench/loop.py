@@ -73,6 +73,9 @@ async def measure(n: int, rate_hz: float, window_s: float) -> dict[str, float]:
             cpu1, wall1 = time.process_time(), time.monotonic()
             stats = station.snapshot().loop
             after = {t.system_id: t.setpoints_received for t in await asyncio.to_thread(swarm.truth)}
+            if station.check("mission_abort") is not None:
+                failsafes = [e.text for e in station.snapshot().events if e.level != "info"]
+                raise RuntimeError(f"{n} vehicles at {rate_hz:g} Hz: the hold ended early: {failsafes[-5:]}")
             await station.abort_mission()
     wall = wall1 - wall0
     rates = [(after[i] - before[i]) / wall for i in after]

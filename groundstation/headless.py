@@ -16,7 +16,7 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -25,7 +25,7 @@ from typing import Any, TextIO
 from groundstation.errors import GroundStationError
 from groundstation.link.urls import parse_connection
 from groundstation.mission.schema import Mission
-from groundstation.state import MissionResult, StationSnapshot
+from groundstation.state import Event, StationSnapshot
 from groundstation.station import Station
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
@@ -163,31 +163,50 @@ async def fly_mission(
     loop.add_signal_handler(signal.SIGINT, interrupted.set)
     try:
         async with Station(mission, log_path=log_path, on_event=_printer(progress)) as station:
-            await station.connect()
-            await station.run_mission()
-            waiter = asyncio.ensure_future(station.wait_mission())
-            stop = asyncio.ensure_future(interrupted.wait())
-            while not waiter.done() and not interrupted.is_set():
-                await asyncio.wait({waiter, stop}, timeout=1.0, return_when=asyncio.FIRST_COMPLETED)
-                if progress is not None and not waiter.done():
-                    print(progress_line(station.snapshot()), file=progress, flush=True)
-            if interrupted.is_set() and not waiter.done():
-                await station.abort_mission()
-            result: MissionResult = await waiter
-            stop.cancel()
+            if await _unless_interrupted(interrupted, station.connect()):
+                await station.run_mission()
+                waiter = asyncio.ensure_future(station.wait_mission())
+                while not await _unless_interrupted(interrupted, asyncio.shield(waiter), timeout_s=1.0):
+                    if interrupted.is_set():
+                        await station.abort_mission()
+                        break
+                    if progress is not None:
+                        print(progress_line(station.snapshot()), file=progress, flush=True)
+                await waiter
+            result = station.mission_result()
             summary = {**asdict(result), "interrupted": interrupted.is_set(), "loop": asdict(station.snapshot().loop),
                        "log": None if log_path is None else str(log_path)}  # fmt: skip
     finally:
         loop.remove_signal_handler(signal.SIGINT)
+    if interrupted.is_set() and result.state == "idle":
+        summary["reason"] = "interrupted before the flight"
     code = EXIT_INTERRUPTED if interrupted.is_set() else EXIT_OK if result.ok else EXIT_FAILED
     return code, summary
 
 
-def _printer(stream: TextIO | None):  # type: ignore[no-untyped-def]
+async def _unless_interrupted(
+    interrupted: asyncio.Event, awaitable: Awaitable[Any], timeout_s: float | None = None
+) -> bool:
+    """Await ``awaitable`` unless Ctrl-C comes first (or ``timeout_s`` passes): True when it finished (its error
+    is raised), False when interrupted or timed out (it is cancelled; a shielded one goes on)."""
+    task = asyncio.ensure_future(awaitable)
+    stop = asyncio.ensure_future(interrupted.wait())
+    await asyncio.wait({task, stop}, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+    stop.cancel()
+    if not task.done():
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        return False
+    task.result()
+    return True
+
+
+def _printer(stream: TextIO | None) -> Callable[[Event], None] | None:
+    """Events to stderr (MAVSDK's connection chatter left out)."""
     if stream is None:
         return None
 
-    def show(event) -> None:  # type: ignore[no-untyped-def]
+    def show(event: Event) -> None:
         if event.kind != "link" or event.level != "info":
             who = (
                 f"vehicle {event.system_id}: "

@@ -261,10 +261,10 @@ class Station:
         async def one(sid: int) -> None:
             await self.link.takeoff(sid, altitude)
             await self.link.wait_until(
-                lambda t: t.in_air and t.pos_ned_m is not None and -t.pos_ned_m[2] >= altitude - 0.5,
+                lambda t: t.in_air and t.flight_mode != "TAKEOFF" and -t.pos_ned_m[2] >= altitude - 0.5,
                 sid,
                 TAKEOFF_TIMEOUT_S,
-                f"reach {altitude:g} m",
+                f"reach {altitude:g} m and hold",  # PX4 holds once its takeoff is done
             )
 
         await self._each("takeoff", system_id, one, done=f"at {altitude:g} m")
