@@ -16,9 +16,11 @@ from groundstation.core.apf import (
 )
 from groundstation.core.control import (
     ControlParams,
+    ControlStep,
     clamp_norm,
     clamp_speed,
     control_accel,
+    control_step,
     integrate,
     velocity_command,
 )
@@ -47,6 +49,7 @@ __all__ = [
     "ROTATION_RULES",
     "SHAPES",
     "ControlParams",
+    "ControlStep",
     "Formation",
     "GeodeticOrigin",
     "Geofence",
@@ -56,6 +59,7 @@ __all__ = [
     "clamp_norm",
     "clamp_speed",
     "control_accel",
+    "control_step",
     "geodetic_to_ned",
     "inside_geofence",
     "integrate",

@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-import scipy.spatial
 import scipy.spatial.distance
 
 from groundstation.errors import FormationError
@@ -48,7 +47,8 @@ class Obstacles:
     """Vertical cylinders in the common frame: ``centers_ne_m`` (m, 2), radii (m,) in metres.
 
     Derived on construction: ``band_m`` (m,) = influence - collision, ``centers_c`` (m,) complex centres,
-    ``min_gap_m`` (m,) = S_MIN * band_m.
+    ``min_gap_m`` (m,) = S_MIN * band_m, and the pair screen ``screen`` (3, m) / ``screen_offset`` (m,):
+    ``[north, east, north^2 + east^2] @ screen < screen_offset`` for positions within (1 + 5e-7) influence radii.
     """
 
     centers_ne_m: np.ndarray
@@ -72,6 +72,8 @@ class Obstacles:
             ("band_m", ri - rc),  # (m,) influence - collision radius
             ("centers_c", as_complex(c)),  # (m,) centres as north + 1j * east
             ("min_gap_m", S_MIN * (ri - rc)),
+            ("screen", np.vstack([-2.0 * c.T, np.ones((1, c.shape[0]))])),  # (3, m)
+            ("screen_offset", ri * ri * (1.0 + 1e-6) - np.einsum("mk,mk->m", c, c)),  # (m,) m^2
         ):  # (m,) smallest distance beyond the collision radius
             object.__setattr__(self, name, value)
 
@@ -128,9 +130,11 @@ def band_weights(
     """``(1/s - 1)^2 / d`` for distances ``dist`` (any shape): a force is ``gain * offset * weight``.
 
     ``1/s = band / (d - r_c)`` with ``d - r_c`` floored at ``min_gap_m`` (= S_MIN * band); zero beyond the band.
+    ``d`` is floored at 1e-12 m in the last division, so a zero distance (a vehicle on an axis, or on another
+    vehicle: offset 0, no direction) gives a finite weight and a zero force instead of 0/0.
     """
     q = np.fmax(band_m / np.maximum(dist - collision_m, min_gap_m) - 1.0, 0.0)  # fmax: NaN -> 0
-    return q * q / dist
+    return q * q / np.maximum(dist, 1e-12)
 
 
 def obstacle_forces_c(z: np.ndarray, obstacles: Obstacles, beta1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +146,7 @@ def obstacle_forces_c(z: np.ndarray, obstacles: Obstacles, beta1: float) -> tupl
 def obstacle_weights_c(z: np.ndarray, obstacles: Obstacles) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(offsets from the axes (n, m) complex, distances (n, m), band weights (n, m)): repulsion = beta1 d w."""
     d = z[:, None] - obstacles.centers_c
-    dist = np.maximum(np.abs(d), 1e-12)
+    dist = np.abs(d)
     return d, dist, band_weights(dist, obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m)
 
 
@@ -152,25 +156,36 @@ def obstacle_sum_c(z: np.ndarray, obstacles: Obstacles) -> np.ndarray | None:
 
     Large problems evaluate only the vehicle-obstacle pairs inside the influence radius."""
     n, m = z.shape[0], len(obstacles)
+    if n * m > 256:
+        return _obstacle_sum_sparse(z, obstacles)
     d = z[:, None] - obstacles.centers_c
     dist = np.abs(d)
-    if n * m <= 256:
-        if np.minimum.reduce(dist - obstacles.influence_radius_m, axis=None) >= 0.0:
-            return None
-        w = band_weights(
-            np.maximum(dist, 1e-12), obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m
-        )
-        return np.add.reduce(d * w, axis=1)
-    ii, jj = np.nonzero(dist < obstacles.influence_radius_m)
-    if ii.size == 0:
+    if np.minimum.reduce(dist - obstacles.influence_radius_m, axis=None) >= 0.0:
         return None
+    w = band_weights(dist, obstacles.collision_radius_m, obstacles.band_m, obstacles.min_gap_m)
+    return np.add.reduce(d * w, axis=1)
+
+
+def _obstacle_sum_sparse(z: np.ndarray, obstacles: Obstacles) -> np.ndarray | None:
+    """``obstacle_sum_c`` for many pairs: squared distances minus squared influence radii for all pairs from one
+    real (n, 3) @ (3, m) product, then the exact band weights for the pairs inside (slightly enlarged) radii."""
+    n = z.shape[0]
+    zz = np.empty((n, 3))
+    zz[:, :2] = as_ne(z)
+    zz[:, 2] = np.abs(z) ** 2
+    # flat indices: much faster than a 2-D nonzero
+    inside = np.flatnonzero(zz @ obstacles.screen < obstacles.screen_offset)
+    if inside.size == 0:
+        return None
+    ii, jj = np.divmod(inside, obstacles.screen_offset.shape[0])
+    d = z[ii] - obstacles.centers_c[jj]
     w = band_weights(
-        np.maximum(dist[ii, jj], 1e-12),
+        np.abs(d),
         obstacles.collision_radius_m[jj],
         obstacles.band_m[jj],
         obstacles.min_gap_m[jj],
     )
-    f = d[ii, jj] * w
+    f = d * w
     return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
 
 
@@ -239,7 +254,8 @@ def separation_force_c(
     z: np.ndarray, pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float
 ) -> np.ndarray | None:
     """(n,) complex vehicle-vehicle repulsion for positions ``z`` (n,) complex / ``pos_ne_m`` (n, 2), or None when
-    no pair is closer than ``influence_m`` (the common case). Dense pairs up to 64 vehicles, a k-d tree beyond."""
+    no pair is closer than ``influence_m`` (the common case). Dense pairs up to 64 vehicles, a sort and sweep
+    beyond."""
     n = z.shape[0]
     if n < 2:
         return None
@@ -248,15 +264,41 @@ def separation_force_c(
         if np.minimum.reduce(dist, axis=None) >= influence_m:
             return None
         ii, jj = np.nonzero(dist < influence_m)  # ordered pairs: both (i, j) and (j, i)
-    else:
-        pairs = scipy.spatial.cKDTree(pos_ne_m).query_pairs(influence_m, output_type="ndarray")
-        if pairs.shape[0] == 0:
-            return None
-        ii, jj = np.concatenate((pairs[:, 0], pairs[:, 1])), np.concatenate((pairs[:, 1], pairs[:, 0]))
-    d = z[ii] - z[jj]
-    w = band_weights(np.maximum(np.abs(d), 1e-12), min_m, influence_m - min_m, S_MIN * (influence_m - min_m))
-    f = gain * d * w
-    return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
+        d = z[ii] - z[jj]
+        w = band_weights(np.abs(d), min_m, influence_m - min_m, S_MIN * (influence_m - min_m))
+        f = gain * d * w
+        return np.bincount(ii, f.real, n) + 1j * np.bincount(ii, f.imag, n)
+    return _separation_sweep(z, min_m, influence_m, gain)
+
+
+def _separation_sweep(z: np.ndarray, min_m: float, influence_m: float, gain: float) -> np.ndarray | None:
+    """``separation_force_c`` for many vehicles: sort along the axis of larger spread, take as candidates the pairs
+    closer than ``influence_m`` along it (one searchsorted), keep those closer than ``influence_m``."""
+    n = z.shape[0]
+    ne = as_ne(z)
+    north, east = ne[:, 0], ne[:, 1]
+    north_span = np.maximum.reduce(north) - np.minimum.reduce(north)
+    axis = north if north_span >= np.maximum.reduce(east) - np.minimum.reduce(east) else east
+    order = np.argsort(axis)
+    along = axis[order]
+    count = np.searchsorted(along, along + influence_m) - np.arange(1, n + 1)  # candidates after each vehicle
+    total = int(np.add.reduce(count))
+    if total == 0:
+        return None
+    ii = np.repeat(np.arange(n), count)
+    jj = np.arange(total) + np.repeat(np.arange(1, n + 1) - (np.cumsum(count) - count), count)
+    zs = z[order]
+    d = zs[ii] - zs[jj]
+    dist = np.abs(d)
+    keep = np.flatnonzero(dist < influence_m)
+    if keep.size == 0:
+        return None
+    d = d[keep]
+    w = band_weights(dist[keep], min_m, influence_m - min_m, S_MIN * (influence_m - min_m))
+    f = gain * d * w  # on vehicle ii, and -f on jj
+    idx = order[np.concatenate((ii[keep], jj[keep]))]
+    f = np.concatenate((f, -f))
+    return np.bincount(idx, f.real, n) + 1j * np.bincount(idx, f.imag, n)
 
 
 def separation_force(pos_ne_m: np.ndarray, min_m: float, influence_m: float, gain: float) -> np.ndarray:

@@ -18,7 +18,9 @@ Decisions where the paper is inconsistent or silent:
 
 Speed: numpy's per-call overhead dominates for a few vehicles, so the step works on complex numbers
 (north + 1j east: one call per norm, turn or difference), caches per (formation, params) the gain matrix, speed
-limits and the obstacle gain ``beta1 (1 + 1j zeta1)`` (repulsion and fixed-sense rotation in one multiply), uses
+limits and the obstacle gain ``beta1 (1 + 1j zeta1)`` (repulsion and fixed-sense rotation in one multiply), and per
+(formation, obstacles, params) a ``ControlStep`` with preallocated work arrays (small problems: all pairs and the
+formation term in one array, ~25 numpy calls per step including the integration). It uses
 ``Omega = c (I - W W^T)`` for large complete graphs (O(n) instead of O(n^2)) and evaluates only the vehicle-obstacle
 and vehicle-vehicle pairs inside their influence distance when there are many.
 """
@@ -26,6 +28,7 @@ and vehicle-vehicle pairs inside their influence distance when there are many.
 from __future__ import annotations
 
 import dataclasses
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -33,6 +36,7 @@ import numpy as np
 
 from groundstation.core.apf import (
     ROTATION_RULES,
+    S_MIN,
     Obstacles,
     as_complex,
     as_ne,
@@ -134,8 +138,9 @@ class _Plan:
     # repulsion is (eta1 >= 1): turns the summed offsets * weights into repulsion + rotation; None otherwise
     obstacle_gain: complex | None
     # Large complete graphs: Omega = c (I - W W^T) with W (n, 3) an orthonormal basis of [r 1], so the formation
-    # term costs O(n) instead of a dense (n, 2n) product: (W, row gains on x_hat, on v_hat, follower c / mass).
-    low_rank: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    # term costs O(n) instead of a dense (n, 2n) product: (W, states to kp x_hat + kv v_hat, row gains, pair sums,
+    # follower c / mass (n, 2)); see ``_low_rank``.
+    low_rank: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
 
 def _low_rank(formation: Formation, params: ControlParams) -> tuple | None:
@@ -150,7 +155,13 @@ def _low_rank(formation: Formation, params: ControlParams) -> tuple | None:
     lead = formation.leader_mask
     g_p = np.where(lead, params.leader_kp, params.kp * c) / params.mass_kg
     g_v = np.where(lead, params.leader_kv, params.kv * c) / params.mass_kg
-    return w, g_p, g_v, np.where(lead, 0.0, c / params.mass_kg)
+    # on the (n, 8) states [pos, vel, slot_pos, slot_vel]: (8, 2) to kp x_hat + kv v_hat; (n, 8) row gains and
+    # (8, 2) pair sums to g_p x_hat + g_v v_hat
+    eye = np.eye(2)
+    to_u = np.vstack([params.kp * eye, params.kv * eye, -params.kp * eye, -params.kv * eye])
+    row_gains = np.column_stack([g_p, g_p, g_v, g_v, -g_p, -g_p, -g_v, -g_v])
+    follower_c = np.repeat(np.where(lead, 0.0, c / params.mass_kg)[:, None], 2, axis=1)  # (n, 2)
+    return w, to_u, row_gains, np.vstack([eye] * 4), follower_c
 
 
 _last_plan: tuple = (
@@ -201,7 +212,265 @@ def _speed_limits(
     return np.where(lead, 0.0, params.v_min_mps), v_max
 
 
-def control_accel(
+# numpy >= 2: sign(z) = z / |z| for complex z, sign(0) = 0 (numpy 1 took the sign of the real part)
+_SIGN_IS_UNIT = bool(np.sign(np.complex128(3.0 + 4.0j)) == 0.6 + 0.8j)
+_FUSED_MAX_CELLS = 2048  # the fused step evaluates all n (n + m + 1) pairs: only for small problems
+_ONE_MATMUL_MAX = (
+    4096  # below this many (rows x columns), one matmul gives all offsets and the formation term
+)
+
+
+class ControlStep:
+    """The control step of one (formation, obstacles, params) triple, prepared once and called per time step.
+
+    Calling it (or ``step``) with (pos, vel, slots, slot_vel) is ``control_accel`` (same arrays, units, result);
+    ``integrate(pos, vel, accel, dt_s)`` is ``integrate`` with the formation's limits; ``advance(pos, vel, slots,
+    slot_vel, dt_s)`` is both in one call, returning (pos (n, 2), vel (n, 2)); ``run`` fills whole (T, n, 2)
+    trajectories. Returned arrays are new (never views of the work buffers).
+
+    Small problems (dense gains, fixed-sense rotation, n (n + m + 1) <= 2048) take a fused path: the offsets of
+    every vehicle from every point (points = the vehicles, for separation, then the obstacle centres) and the
+    formation term share one (n + m + 1, n) complex work array (north + 1j east), so the band arithmetic, the first
+    acceleration limit and the sum of all forces are a dozen numpy calls whatever n and m are (numpy's per-call
+    overhead dominates at small n). Larger problems, the ``paper`` rotation rule and ``eta1 < 1`` use the
+    pair-sparse path (``_accel_sparse``).
+
+    The work buffers are reused between calls: one instance must not be called from several threads at once
+    (``control_accel`` keeps one instance per thread).
+    """
+
+    def __init__(self, formation: Formation, obstacles: Obstacles, params: ControlParams) -> None:
+        self.formation, self.obstacles, self.params = formation, obstacles, params
+        self.n = formation.n
+        self._plan = plan = _plan(formation, params)
+        self._dt = None
+        m = len(obstacles)
+        separation = params.separation_enabled and self.n >= 2
+        k = (self.n if separation else 0) + m
+        self._fused = (
+            _SIGN_IS_UNIT
+            and plan.low_rank is None
+            and (m == 0 or plan.obstacle_gain is not None)
+            and self.n * (k + 1) <= _FUSED_MAX_CELLS
+        )
+        if self._fused:
+            self._build_fused(separation, k)
+
+    def _build_fused(self, separation: bool, k: int) -> None:
+        n, params, plan, obs = self.n, self.params, self._plan, self.obstacles
+        m = len(obs)
+        # states (4n + m, 2) rows: slots, slot velocities, velocities, positions, obstacle centres (constant), so
+        # that the positions followed by the centres are the k points every vehicle is compared with
+        x = np.empty((4 * n + m, 2))
+        x[4 * n :] = obs.centers_ne_m
+        xc = x.view(np.complex128)[:, 0]
+        g = plan.gains  # (n, 2n) on [x_hat; v_hat]
+        self._gains = np.hstack([-g[:, :n], -g[:, n:], g[:, n:], g[:, :n]])  # on [slots; slot_vel; vel; pos]
+        first = 3 * n if separation else 4 * n  # row of x of the first point
+        # small problems: one (n (k + 1), 4n + m) matrix maps x to all offsets and the formation term at once
+        self._one_matmul = n * (k + 1) * (4 * n + m) <= _ONE_MATMUL_MAX
+        if self._one_matmul:
+            h = np.zeros((k + 1, n, 4 * n + m))
+            h[:k, np.arange(n), 3 * n + np.arange(n)] = 1.0  # + position of vehicle i
+            h[np.arange(k), :, first + np.arange(k)] -= 1.0  # - point j
+            h[k, :, : 4 * n] = self._gains
+            self._h = h.reshape(n * (k + 1), 4 * n + m)
+        # work (k + 1, n) complex: row j < k the offsets of the vehicles from point j, row k the formation term
+        c = np.zeros((k + 1, n), dtype=np.complex128)
+        sep_band = params.separation_influence_m - params.separation_min_m
+        n_sep = n if separation else 0
+
+        def per_point(sep_value: float, obstacle_values: np.ndarray, last: float) -> np.ndarray:
+            column = np.concatenate([np.full(n_sep, sep_value), obstacle_values, [last]])
+            return np.repeat(
+                column[:, None], n, axis=1
+            )  # (k + 1, n): the work's shape (broadcasting is slower)
+
+        # per pair: q = max(band / max(d - rc, S_MIN band) - 1, 0) = max(1/s - 1, 0); the last row (formation
+        # term, d = |a0|) gets rc = 0, floor = band = a_max and no "- 1": q = a_max / max(|a0|, a_max), its limit
+        self._rc = per_point(params.separation_min_m, obs.collision_radius_m, 0.0)
+        self._gap = per_point(S_MIN * sep_band, obs.min_gap_m, params.a_max_mps2)
+        self._band = per_point(sep_band, obs.band_m, params.a_max_mps2)
+        self._one = per_point(1.0, np.ones(m), 0.0)
+        self._zero = np.zeros((k + 1, n))
+        # force gain per point (per unit mass): separation, repulsion + fixed-sense rotation; 1 for the formation row
+        obstacle_gain = plan.obstacle_gain if plan.obstacle_gain is not None else 0.0
+        self._point_gain = np.concatenate(
+            [np.full(n_sep, params.separation_gain * plan.inv_mass), np.full(m, obstacle_gain), [1.0]]
+        ).astype(np.complex128)
+        self._a_max = np.full(n, params.a_max_mps2)
+        self._v_min = None if plan.v_min_mps is None else np.asarray(plan.v_min_mps, dtype=float) * np.ones(n)
+        self._v_max = np.asarray(plan.v_max_mps, dtype=float) * np.ones(n)
+        self._tiny = np.full(n, 1e-300)
+        r = np.empty((k + 1, n))
+        t = np.empty((k + 1, n))
+        acc = np.empty(n, dtype=np.complex128)
+        self._c, self._r, self._t, self._acc, self._s, self._q = c, r, t, acc, np.empty(n), np.empty(n)
+        self._x = x
+        self._c_rows = c.view(np.float64).reshape(n * (k + 1), 2)
+        self._views = (
+            x[: 4 * n],  # the four state blocks
+            c[k].view(np.float64).reshape(n, 2),  # the formation term row as (n, 2)
+            xc[None, 3 * n : 4 * n],  # (1, n) complex positions
+            (xc[3 * n :] if separation else xc[4 * n :])[:, None],  # (k, 1) complex points
+            c[:k],  # (k, n) offsets
+            t[:k],  # (k, n) band factors
+        )
+        # (n, 2) velocities, overwritten by the new velocities in advance()
+        self._vel_block = x[2 * n : 3 * n]
+        self._vel_block_c = xc[2 * n : 3 * n]
+        self._vel_pos = x[2 * n : 4 * n].reshape(2, 2 * n)  # [vel; pos] rows, for p' = p + v' dt
+        self._v_raw = np.empty(n, dtype=np.complex128)
+        self._acc_ne, self._s_col = acc.view(np.float64).reshape(n, 2), self._s[:, None]
+        self._v_int = np.empty((n, 2))
+        self._v_int_c = self._v_int.view(np.complex128)[:, 0]
+        self._q_col = self._q[:, None]
+
+    def _fused_accel(self, pos, vel, slots, slot_vel) -> np.ndarray:
+        """(n,) complex total acceleration before the final limit, in ``self._acc``."""
+        x4, a0, zrow, pts, offsets, factors = self._views
+        c, r, t = self._c, self._r, self._t
+        np.concatenate((slots, slot_vel, vel, pos), out=x4)
+        if self._one_matmul:
+            np.matmul(self._h, self._x, self._c_rows)  # offsets and formation term
+        else:
+            np.matmul(self._gains, x4, a0)  # formation term (n, 2), before its limit
+            np.subtract(zrow, pts, offsets)
+        np.abs(c, r)
+        np.subtract(r, self._rc, t)
+        np.maximum(t, self._gap, out=t)
+        np.divide(self._band, t, t)
+        np.subtract(t, self._one, t)
+        # q of each pair (zero beyond the band); the limit factor of the formation term
+        np.maximum(t, self._zero, out=t)
+        np.multiply(factors, factors, factors)  # q^2
+        np.sign(offsets, offsets)  # unit vectors away from each point; a self pair (offset 0) gives 0
+        np.multiply(c, t, c)  # [unit q^2 ; a0 limited]
+        return np.matmul(self._point_gain, c, self._acc)
+
+    def __call__(
+        self,
+        pos_ne_m: np.ndarray,
+        vel_ne_mps: np.ndarray,
+        slot_pos_ne_m: np.ndarray,
+        slot_vel_ne_mps: np.ndarray,
+    ) -> np.ndarray:
+        """(n, 2) acceleration command (m/s^2), as ``control_accel``."""
+        if pos_ne_m.shape[0] != self.n:
+            raise FormationError(f"formation has {self.n} slots but {pos_ne_m.shape[0]} vehicles were given")
+        if not self._fused:
+            return _accel_sparse(
+                pos_ne_m,
+                vel_ne_mps,
+                slot_pos_ne_m,
+                slot_vel_ne_mps,
+                self.formation,
+                self.obstacles,
+                self.params,
+            )
+        acc = self._fused_accel(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps)
+        s, a_max = self._s, self._a_max
+        np.abs(acc, s)
+        np.maximum(s, a_max, out=s)
+        np.divide(a_max, s, s)
+        return np.multiply(self._acc_ne, self._s_col)
+
+    step = __call__
+
+    def advance(
+        self,
+        pos_ne_m: np.ndarray,
+        vel_ne_mps: np.ndarray,
+        slot_pos_ne_m: np.ndarray,
+        slot_vel_ne_mps: np.ndarray,
+        dt_s: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(pos (n, 2), vel (n, 2)) one step later: ``integrate(pos, vel, step(...), dt_s, params, formation)``."""
+        if not self._fused:
+            accel = self(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps)
+            return _integrate_plain(pos_ne_m, vel_ne_mps, accel, dt_s, self.params, self.formation)
+        if pos_ne_m.shape[0] != self.n:
+            raise FormationError(f"formation has {self.n} slots but {pos_ne_m.shape[0]} vehicles were given")
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        self._advance(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps, self._vel_block_c)
+        return np.matmul(self._dt_row, self._vel_pos).reshape(self.n, 2), self._vel_block.copy()
+
+    def _advance(self, pos, vel, slots, slot_vel, vel_out: np.ndarray) -> None:
+        """The new velocities (n,) complex into ``vel_out`` and the velocity block of the states."""
+        acc = self._fused_accel(pos, vel, slots, slot_vel)
+        s, v_raw, v_new = self._s, self._v_raw, self._vel_block_c
+        np.abs(acc, s)
+        np.maximum(s, self._a_max, out=s)
+        np.divide(self._a_max_dt, s, s)  # dt * limit factor
+        np.multiply(acc, s, v_raw)
+        np.add(v_raw, v_new, v_raw)  # v + a dt (the velocity block still holds the current velocities)
+        np.abs(v_raw, s)  # speeds
+        if self._v_min is not None:
+            np.maximum(s, self._v_min, out=s)
+        np.minimum(s, self._v_max, out=s)
+        np.sign(v_raw, v_raw)  # direction; a zero velocity stays zero
+        np.multiply(v_raw, s, vel_out)
+        if vel_out is not v_new:
+            v_new[:] = vel_out
+
+    def run(
+        self,
+        pos_ne_m: np.ndarray,
+        vel_ne_mps: np.ndarray,
+        slot_pos_ne_m: np.ndarray,
+        slot_vel_ne_mps: np.ndarray,
+        dt_s: float,
+    ) -> None:
+        """Fill ``pos_ne_m``/``vel_ne_mps`` (T, n, 2) from their first rows by T - 1 ``advance`` steps along the
+        slots (T - 1 or more, n, 2) (the offline simulator's loop, without per-step allocations)."""
+        steps = pos_ne_m.shape[0] - 1
+        flat = pos_ne_m.reshape(steps + 1, 2 * self.n)
+        if not (self._fused and np.shares_memory(flat, pos_ne_m) and vel_ne_mps.flags.c_contiguous
+                and vel_ne_mps.dtype == np.float64):  # fmt: skip
+            for k in range(steps):
+                pos_ne_m[k + 1], vel_ne_mps[k + 1] = self.advance(
+                    pos_ne_m[k], vel_ne_mps[k], slot_pos_ne_m[k], slot_vel_ne_mps[k], dt_s
+                )
+            return
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        vel_c = vel_ne_mps.view(np.complex128)[..., 0]  # (T, n)
+        advance, dt_row, vel_pos = self._advance, self._dt_row, self._vel_pos
+        for k in range(steps):
+            advance(pos_ne_m[k], vel_ne_mps[k], slot_pos_ne_m[k], slot_vel_ne_mps[k], vel_c[k + 1])
+            np.matmul(dt_row, vel_pos, flat[k + 1])
+
+    def integrate(
+        self, pos_ne_m: np.ndarray, vel_ne_mps: np.ndarray, accel_ne_mps2: np.ndarray, dt_s: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(pos (n, 2), vel (n, 2)) as ``integrate(pos, vel, accel, dt_s, params, formation)``."""
+        if not self._fused or accel_ne_mps2.shape != (self.n, 2):
+            return _integrate_plain(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s, self.params, self.formation)
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        v, s, q = self._v_int, self._s, self._q
+        np.multiply(accel_ne_mps2, self._dt_ne, v)
+        np.add(v, vel_ne_mps, v)  # v + a dt
+        np.abs(self._v_int_c, s)  # speeds
+        np.maximum(s, self._tiny, out=s)
+        if self._v_min is None:
+            np.minimum(s, self._v_max, out=q)
+        else:
+            np.maximum(s, self._v_min, out=q)
+            np.minimum(q, self._v_max, out=q)
+        np.divide(q, s, q)
+        vel = np.multiply(v, self._q_col)
+        return np.add(pos_ne_m, np.multiply(vel, self._dt_ne, v)), vel
+
+    def _set_dt(self, dt_s: float) -> None:
+        self._dt = dt_s
+        self._a_max_dt = np.full(self.n, self.params.a_max_mps2 * dt_s)
+        self._dt_row = np.array([dt_s, 1.0])
+        self._dt_ne = np.full((self.n, 2), dt_s)
+
+
+def _accel_sparse(
     pos_ne_m: np.ndarray,
     vel_ne_mps: np.ndarray,
     slot_pos_ne_m: np.ndarray,
@@ -210,13 +479,7 @@ def control_accel(
     obstacles: Obstacles,
     params: ControlParams,
 ) -> np.ndarray:
-    """(n, 2) acceleration command (m/s^2): formation law + APF + rotational force + separation, limited.
-
-    ``pos_ne_m``, ``vel_ne_mps``: vehicle states (n, 2); ``slot_pos_ne_m``, ``slot_vel_ne_mps``: slot targets (n, 2)
-    (``slot_positions_ne`` / ``slot_velocities_ne``).
-    """
-    if pos_ne_m.shape[0] != formation.n:
-        raise FormationError(f"formation has {formation.n} slots but {pos_ne_m.shape[0]} vehicles were given")
+    """``control_accel`` evaluating only the vehicle-obstacle and vehicle-vehicle pairs that need it."""
     plan = _plan(formation, params)
     a_max = params.a_max_mps2
     if plan.low_rank is None:
@@ -224,10 +487,11 @@ def control_accel(
         states = np.concatenate((pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps))
         accel = as_complex(plan.gains @ (states[:n2] - states[n2:]))  # (n,) complex formation term
     else:
-        w, g_p, g_v, follower_c = plan.low_rank
-        e_p = as_complex(pos_ne_m) - as_complex(slot_pos_ne_m)
-        e_v = as_complex(vel_ne_mps) - as_complex(slot_vel_ne_mps)
-        accel = follower_c * (w @ (w.T @ (params.kp * e_p + params.kv * e_v))) - (g_p * e_p + g_v * e_v)
+        w, to_u, row_gains, sum_pairs, follower_c = plan.low_rank
+        states = np.concatenate((pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps), axis=1)  # (n, 8)
+        u = states @ to_u  # kp x_hat + kv v_hat (n, 2)
+        own = np.multiply(states, row_gains) @ sum_pairs  # g_p x_hat + g_v v_hat (n, 2)
+        accel = as_complex(np.multiply(w @ (w.T @ u), follower_c) - own)
     accel = accel * (a_max / np.maximum(np.abs(accel), a_max))  # limited before the safety terms are added
     z = as_complex(pos_ne_m)
     extra = None
@@ -254,6 +518,45 @@ def control_accel(
         accel = accel + extra
         accel = accel * (a_max / np.maximum(np.abs(accel), a_max))
     return as_ne(accel)
+
+
+_local = threading.local()  # per thread: {(id(formation), id(obstacles), id(params)): (them, ControlStep)}
+
+
+def control_step(formation: Formation, obstacles: Obstacles, params: ControlParams) -> ControlStep:
+    """The ``ControlStep`` of (formation, obstacles, params), cached per thread (the latest one without hashing)."""
+    last = getattr(_local, "last", None)
+    if last is not None and last[0] is formation and last[1] is obstacles and last[2] is params:
+        return last[3]
+    cache = getattr(_local, "cache", None)
+    if cache is None:
+        cache = _local.cache = {}
+    key = (id(formation), id(obstacles), id(params))
+    entry = cache.get(key)
+    if entry is None or entry[0] is not formation or entry[1] is not obstacles or entry[2] is not params:
+        if len(cache) >= 64:
+            cache.clear()
+        entry = cache[key] = (formation, obstacles, params, ControlStep(formation, obstacles, params))
+    _local.last = entry
+    return entry[3]
+
+
+def control_accel(
+    pos_ne_m: np.ndarray,
+    vel_ne_mps: np.ndarray,
+    slot_pos_ne_m: np.ndarray,
+    slot_vel_ne_mps: np.ndarray,
+    formation: Formation,
+    obstacles: Obstacles,
+    params: ControlParams,
+) -> np.ndarray:
+    """(n, 2) acceleration command (m/s^2): formation law + APF + rotational force + separation, limited.
+
+    ``pos_ne_m``, ``vel_ne_mps``: vehicle states (n, 2); ``slot_pos_ne_m``, ``slot_vel_ne_mps``: slot targets (n, 2)
+    (``slot_positions_ne`` / ``slot_velocities_ne``). Thin wrapper over the cached ``control_step(formation,
+    obstacles, params)``; a caller stepping the same triple many times can hold that ``ControlStep`` itself.
+    """
+    return control_step(formation, obstacles, params)(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps)
 
 
 def clamp_norm(vectors: np.ndarray, max_norm: float | np.ndarray) -> np.ndarray:
@@ -311,6 +614,20 @@ def integrate(
     """(pos (n, 2), vel (n, 2)) after one step of eqs. (14)-(15): ``v' = clamp(v + a dt)``, ``p' = p + v' dt``.
 
     ``leader_mask`` as in ``velocity_command``."""
+    last = getattr(_local, "last", None)
+    if last is not None and last[0] is leader_mask and last[2] is params and last[3]._fused:
+        return last[3].integrate(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s)  # the step control_accel just ran
+    return _integrate_plain(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s, params, leader_mask)
+
+
+def _integrate_plain(
+    pos_ne_m: np.ndarray,
+    vel_ne_mps: np.ndarray,
+    accel_ne_mps2: np.ndarray,
+    dt_s: float,
+    params: ControlParams,
+    leader_mask: np.ndarray | Formation | None,
+) -> tuple[np.ndarray, np.ndarray]:
     v_min, v_max = _limits_for(leader_mask, params)
     vel = as_ne(_clamp_speed_c(as_complex(vel_ne_mps + accel_ne_mps2 * dt_s), v_min, v_max))
     return pos_ne_m + vel * dt_s, vel

@@ -1,7 +1,8 @@
 """Offline simulation of a mission with the pure core: 2-D double integrators (Zhang et al. 2024, Eqs. 13-15).
 
 The leaders' reference is sampled once for every time step (``Reference.sample``, vectorised); each step then
-runs ``core.control_accel`` and ``core.integrate`` for the whole fleet (no per-vehicle Python loop).
+runs ``core.ControlStep.advance`` (``control_accel`` + ``integrate``, prepared once per formation) for the whole
+fleet (no per-vehicle Python loop).
 
 Metrics (``SimulationMetrics``): distances are horizontal, metres; "vehicle 1" is the first fleet entry.
 """
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.core import ControlParams, Obstacles, control_accel, integrate
+from groundstation.core import ControlParams, ControlStep, Obstacles
 from groundstation.mission.convert import control_params, obstacles_ne
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission
@@ -77,11 +78,15 @@ def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
 
 def _run(pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, slots_vel: np.ndarray, formation_index: np.ndarray,
          reference: Reference, obstacles: Obstacles, params: ControlParams, dt: float) -> None:
-    """Fill ``pos``/``vel`` (T, n, 2) from their first rows, one core control step per time step."""
-    formations = [reference.formations[i] for i in formation_index[:-1]]
-    for k, formation in enumerate(formations):
-        accel = control_accel(pos[k], vel[k], slots[k], slots_vel[k], formation, obstacles, params)
-        pos[k + 1], vel[k + 1] = integrate(pos[k], vel[k], accel, dt, params, formation)
+    """Fill ``pos``/``vel`` (T, n, 2) from their first rows, one core control step per time step.
+
+    Each formation's ``ControlStep`` is prepared once and runs its stretch of steps (``ControlStep.run``: per step
+    ``advance`` = ``control_accel`` + ``integrate``)."""
+    steps = [ControlStep(f, obstacles, params) for f in reference.formations]
+    index = formation_index[:-1]
+    starts = np.flatnonzero(np.diff(index, prepend=-1))  # first step of each run of one formation
+    for a, b in zip(starts, [*starts[1:], len(index)], strict=True):
+        steps[index[a]].run(pos[a : b + 1], vel[a : b + 1], slots[a:b], slots_vel[a:b], dt)
 
 
 def _metrics(t: np.ndarray, pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, leaders: np.ndarray,
