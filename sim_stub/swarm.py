@@ -267,7 +267,10 @@ class SwarmEngine:
         vehicle, now = self.vehicles[i], self.now_s()
         for msg in messages:
             self.received += 1
-            vehicle.handle(msg, now)
+            try:
+                vehicle.handle(msg, now)
+            except Exception as exc:  # a malformed message must not stop the vehicle  # noqa: BLE001
+                self._log(vehicle.system_id, f"ignored {msg.get_type()}: {exc!r}")
         self._flush(i)
         if vehicle.reboot_requested:
             self.reboot(vehicle.system_id, 3.0)
