@@ -147,6 +147,7 @@ class SwarmEngine:
         self._transports: list[asyncio.DatagramTransport] = []
         self._reboot_until: list[float | None] = [None] * n
         self._origins_m = np.array([v.frame.origin_common_m for v in self.vehicles])  # (N, 3) local origins
+        self._limits_cache: tuple[int, kinematics.Limits] | None = None
         self._truth_log = TruthLog(config.truth_log) if config.truth_log else None
         self._next_truth_log_s = 0.0
         self._lateness_ms: deque[float] = deque(maxlen=20000)
@@ -342,12 +343,16 @@ class SwarmEngine:
             self._truth_log.write(self.truth(now_s))
 
     def _limits(self) -> kinematics.Limits:
-        def col(name: str) -> np.ndarray:
-            return np.array([float(v.params[name]) for v in self.vehicles])
+        """Kinematic limits from every vehicle's MPC_* parameters (rebuilt only after a parameter change)."""
+        version = sum(v.params_version for v in self.vehicles)
+        if self._limits_cache is None or self._limits_cache[0] != version:
+            def col(name: str) -> np.ndarray:
+                return np.array([float(v.params[name]) for v in self.vehicles])
 
-        return kinematics.Limits(col("MPC_XY_VEL_MAX"), col("MPC_Z_VEL_MAX_UP"), col("MPC_Z_VEL_MAX_DN"),
-                                 col("MPC_ACC_HOR"), col("MPC_ACC_UP_MAX"), col("MPC_ACC_DOWN_MAX"),
-                                 np.radians(col("MPC_YAWRAUTO_MAX")))
+            self._limits_cache = (version, kinematics.Limits(
+                col("MPC_XY_VEL_MAX"), col("MPC_Z_VEL_MAX_UP"), col("MPC_Z_VEL_MAX_DN"), col("MPC_ACC_HOR"),
+                col("MPC_ACC_UP_MAX"), col("MPC_ACC_DOWN_MAX"), np.radians(col("MPC_YAWRAUTO_MAX"))))
+        return self._limits_cache[1]
 
     # ---- reboot --------------------------------------------------------------------------------------
     def reboot(self, system_id: int, duration_s: float = 3.0) -> None:

@@ -108,6 +108,7 @@ class Vehicle:
         self.params["MAV_SYS_ID"] = system_id
         for name, value in (params or {}).items():  # typed as PX4 declares them (CLI values arrive as floats)
             self.params[name] = int(value) if px4.PARAMS[name].is_int else float(value)
+        self.params_version = 0  # counts parameter changes (the swarm caches limits derived from them)
         self.faults = Faults()
         self.battery_remaining = 1.0  # fraction
         self.reset(boot_time_s, gps_lock_delay_s)
@@ -406,6 +407,7 @@ class Vehicle:
         """Set a parameter (typed as PX4 declares it) and log it."""
         spec = px4.PARAMS[name]
         self.params[name] = int(value) if spec.is_int else float(value)
+        self.params_version += 1
         self._log(self.system_id, f"param {name} = {self.params[name]}")
 
     # ---- per-tick control ----------------------------------------------------------------------------
