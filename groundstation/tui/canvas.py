@@ -1,4 +1,4 @@
-"""A small braille canvas: lines and circles at 2 x 4 dots per terminal cell, text markers on top, Rich output.
+"""A small braille canvas: lines and circles at 2 x 4 dots per cell, text markers on top; rows of styled runs.
 
 Braille dots are square on a usual terminal (a cell is about twice as tall as it is wide), so one scale serves
 both axes. Coordinates are dots: ``x`` grows to the right, ``y`` grows downwards; dots outside are dropped.
@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 
 from rich.style import Style
-from rich.text import Text
 
 # Bit of each dot inside a braille cell, indexed [y % 4][x % 2] (Unicode braille patterns, U+2800 block).
 _DOT_BITS = ((0x01, 0x08), (0x02, 0x10), (0x04, 0x20), (0x40, 0x80))
@@ -95,13 +94,3 @@ class BrailleCanvas:
                     runs.append((char, style))
             rows.append(runs)
         return rows
-
-    def to_text(self) -> Text:
-        """The canvas as Rich text, one line per row."""
-        out = Text(no_wrap=True, overflow="crop")
-        for i, runs in enumerate(self.runs()):
-            if i:
-                out.append("\n")
-            for text, style in runs:
-                out.append(text, style)
-        return out

@@ -24,10 +24,9 @@ def test_north_is_up_east_is_right_and_far_obstacles_fit(
     )
     snap = make_snapshot(vehicles, formation="line", obstacles=(Obstacle(-200.0, 0.0, 5.0, 10.0),))
     canvas, metres_per_col = draw_map(snap, 40, 16)
-    text = canvas.to_text()
-    (row1, col1), (row2, col2) = _where(text.plain, "1"), _where(text.plain, "2")
+    lines = ["".join(chars for chars, _ in runs) for runs in canvas.runs()]
+    text = "\n".join(lines)
+    (row1, col1), (row2, col2) = _where(text, "1"), _where(text, "2")
     assert row1 < row2 and col2 > col1
     assert 5.0 < metres_per_col < 40.0  # zoomed out far enough for the obstacle 200 m south
-    assert any(
-        "\u2800" < ch <= "\u28ff" for ch in text.plain.splitlines()[-2]
-    )  # obstacle drawn near the bottom
+    assert any("\u2800" < ch <= "\u28ff" for ch in lines[-2])  # obstacle drawn near the bottom
