@@ -328,14 +328,19 @@ class ControlStep:
 
     def _fused_accel(self, pos, vel, slots, slot_vel) -> np.ndarray:
         """(n,) complex total acceleration before the final limit, in ``self._acc``."""
-        x4, a0, zrow, pts, offsets, factors = self._views
-        c, r, t = self._c, self._r, self._t
+        x4, a0, zrow, pts, offsets, _ = self._views
         np.concatenate((slots, slot_vel, vel, pos), out=x4)
         if self._one_matmul:
             np.matmul(self._h, self._x, self._c_rows)  # offsets and formation term
         else:
             np.matmul(self._gains, x4, a0)  # formation term (n, 2), before its limit
             np.subtract(zrow, pts, offsets)
+        return self._forces()
+
+    def _forces(self) -> np.ndarray:
+        """From the offsets and the formation term in the work array: (n,) complex total acceleration before the
+        final limit, in ``self._acc``."""
+        factors, offsets, c, r, t = self._views[5], self._views[4], self._c, self._r, self._t
         np.abs(c, r)
         np.subtract(r, self._rc, t)
         np.maximum(t, self._gap, out=t)
@@ -425,9 +430,7 @@ class ControlStep:
         """Fill ``pos_ne_m``/``vel_ne_mps`` (T, n, 2) from their first rows by T - 1 ``advance`` steps along the
         slots (T - 1 or more, n, 2) (the offline simulator's loop, without per-step allocations)."""
         steps = pos_ne_m.shape[0] - 1
-        flat = pos_ne_m.reshape(steps + 1, 2 * self.n)
-        if not (self._fused and np.shares_memory(flat, pos_ne_m) and vel_ne_mps.flags.c_contiguous
-                and vel_ne_mps.dtype == np.float64):  # fmt: skip
+        if not (self._fused and self._one_matmul):
             for k in range(steps):
                 pos_ne_m[k + 1], vel_ne_mps[k + 1] = self.advance(
                     pos_ne_m[k], vel_ne_mps[k], slot_pos_ne_m[k], slot_vel_ne_mps[k], dt_s
@@ -435,11 +438,75 @@ class ControlStep:
             return
         if dt_s != self._dt:
             self._set_dt(dt_s)
-        vel_c = vel_ne_mps.view(np.complex128)[..., 0]  # (T, n)
-        advance, dt_row, vel_pos = self._advance, self._dt_row, self._vel_pos
-        for k in range(steps):
-            advance(pos_ne_m[k], vel_ne_mps[k], slot_pos_ne_m[k], slot_vel_ne_mps[k], vel_c[k + 1])
-            np.matmul(dt_row, vel_pos, flat[k + 1])
+        n, m = self.n, len(self.obstacles)
+        rows = (
+            2 * n + m
+        )  # per time step: velocities, positions, obstacle centres (the states minus the reference)
+        y = np.empty((steps + 1, rows, 2))
+        y[:, 2 * n :] = self.obstacles.centers_ne_m
+        y[0, :n], y[0, n : 2 * n] = vel_ne_mps[0], pos_ne_m[0]
+        yc = y.view(np.complex128)[..., 0]  # (T, rows)
+        # the formation term's reference part (slots and slot velocities) for every step at once
+        ref = np.matmul(
+            self._gains[:, : 2 * n],
+            np.concatenate((slot_pos_ne_m[:steps], slot_vel_ne_mps[:steps]), axis=1),
+        )  # (T - 1, n, 2)
+        h = np.ascontiguousarray(self._h[:, 2 * n :])  # on [vel; pos; centres]
+        # [p_k; v_{k+1}] (T - 1, 2, n) complex, for p_{k+1} = p_k + dt v_{k+1} as one product
+        item = yc.itemsize
+        pv = np.lib.stride_tricks.as_strided(
+            yc.reshape(-1)[n:],
+            shape=(steps, 2, n),
+            strides=(rows * item, (rows - n) * item, item),
+            writeable=False,
+        )
+        v_next, p_next, v_now = yc[1:, :n], yc[1:, n : 2 * n], yc[:-1, :n]
+        one_dt = np.array([1.0, dt_s], dtype=np.complex128)
+        a0, c_rows = self._views[1], self._c_rows
+        s, v_raw, a_max, a_max_dt = self._s, self._v_raw, self._a_max, self._a_max_dt
+        v_min, v_max = self._v_min, self._v_max
+        c, r, t, acc, gain = self._c, self._r, self._t, self._acc, self._point_gain
+        rc, gap, band, one, zero = self._rc, self._gap, self._band, self._one, self._zero
+        offsets, factors = self._views[4], self._views[5]
+        absolute, subtract, maximum, minimum, divide, multiply, add, sign, matmul = (
+            np.abs,
+            np.subtract,
+            np.maximum,
+            np.minimum,
+            np.divide,
+            np.multiply,
+            np.add,
+            np.sign,
+            np.matmul,
+        )
+        for y_k, ref_k, v_k, v_k1, p_k1, pv_k in zip(y, ref, v_now, v_next, p_next, pv, strict=False):
+            # as _fused_accel and advance, inlined (the offline simulator's hot loop)
+            matmul(h, y_k, c_rows)  # offsets and the formation term's state part
+            add(a0, ref_k, a0)
+            absolute(c, r)
+            subtract(r, rc, t)
+            maximum(t, gap, out=t)
+            divide(band, t, t)
+            subtract(t, one, t)
+            maximum(t, zero, out=t)
+            multiply(factors, factors, factors)
+            sign(offsets, offsets)
+            multiply(c, t, c)
+            matmul(gain, c, acc)
+            absolute(acc, s)
+            maximum(s, a_max, out=s)
+            divide(a_max_dt, s, s)  # dt * limit factor
+            multiply(acc, s, v_raw)
+            add(v_raw, v_k, v_raw)  # v + a dt
+            absolute(v_raw, s)
+            if v_min is not None:
+                maximum(s, v_min, out=s)
+            minimum(s, v_max, out=s)
+            sign(v_raw, v_raw)
+            multiply(v_raw, s, v_k1)
+            matmul(one_dt, pv_k, p_k1)
+        vel_ne_mps[1:] = y[1:, :n]
+        pos_ne_m[1:] = y[1:, n : 2 * n]
 
     def integrate(
         self, pos_ne_m: np.ndarray, vel_ne_mps: np.ndarray, accel_ne_mps2: np.ndarray, dt_s: float
