@@ -115,7 +115,13 @@ class GroundStationApp(App[None]):
 
     def refresh_view(self) -> None:
         """Render the latest snapshot and each command's availability (cheap when nothing changed)."""
-        snap = self.station.snapshot()
+        try:
+            snap = self.station.snapshot()
+        except Exception as exc:  # noqa: BLE001 - keep the last picture and say why it is not updated
+            self._message = Text(f"no new snapshot: {exc!r}", style="bold red")
+            snap = self._snap
+            if snap is None:
+                return
         if snap is not self._snap:
             self._snap = snap
             self._fleet.show(snap)
