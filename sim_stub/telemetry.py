@@ -213,10 +213,6 @@ class Telemetry:
         self._next_s = now_s
         return True
 
-    def interval_s(self, msg_id: int) -> float | None:
-        """Current interval of a stream, None when off."""
-        return self._interval_s.get(msg_id)
-
     def request(self, msg_id: int, now_s: float) -> bool:
         """REQUEST_MESSAGE: send one now; False when the message is unknown or unavailable."""
         return self._emit(msg_id, now_s)

@@ -56,11 +56,6 @@ def _plan(cls: type) -> _Plan:
     return plan
 
 
-def payload(msg: mavlink.MAVLink_message) -> bytes:
-    """The message's wire payload (untruncated), fields in MAVLink's size-sorted order."""
-    return _plan(type(msg))[2](msg)
-
-
 class Framer:
     """MAVLink 2 frames from one (system id, component id), with its own sequence counter."""
 
