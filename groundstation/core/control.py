@@ -220,6 +220,10 @@ _ONE_MATMUL_MAX = (
 )
 
 
+_abs, _add, _concatenate, _divide, _matmul = np.abs, np.add, np.concatenate, np.divide, np.matmul
+_maximum, _minimum, _multiply, _sign, _subtract = np.maximum, np.minimum, np.multiply, np.sign, np.subtract
+
+
 class ControlStep:
     """The control step of one (formation, obstacles, params) triple, prepared once and called per time step.
 
@@ -325,33 +329,45 @@ class ControlStep:
         self._v_int = np.empty((n, 2))
         self._v_int_c = self._v_int.view(np.complex128)[:, 0]
         self._q_col = self._q[:, None]
+        self._zero_ne = np.zeros((n, 2))
+        self._fk = (
+            *self._views,
+            self._h if self._one_matmul else None,
+            x,
+            self._c_rows,
+            c,
+            r,
+            t,
+            self._rc,
+            self._gap,
+            self._band,
+            self._one,
+            self._zero,
+            self._point_gain,
+            acc,
+        )
 
     def _fused_accel(self, pos, vel, slots, slot_vel) -> np.ndarray:
         """(n,) complex total acceleration before the final limit, in ``self._acc``."""
-        x4, a0, zrow, pts, offsets, _ = self._views
-        np.concatenate((slots, slot_vel, vel, pos), out=x4)
-        if self._one_matmul:
-            np.matmul(self._h, self._x, self._c_rows)  # offsets and formation term
+        x4, a0, zrow, pts, offsets, factors, h, x, c_rows, c, r, t, rc, gap, band, one, zero, gain, acc = (
+            self._fk
+        )
+        _concatenate((slots, slot_vel, vel, pos), out=x4)
+        if h is not None:
+            _matmul(h, x, c_rows)  # offsets and formation term
         else:
-            np.matmul(self._gains, x4, a0)  # formation term (n, 2), before its limit
-            np.subtract(zrow, pts, offsets)
-        return self._forces()
-
-    def _forces(self) -> np.ndarray:
-        """From the offsets and the formation term in the work array: (n,) complex total acceleration before the
-        final limit, in ``self._acc``."""
-        factors, offsets, c, r, t = self._views[5], self._views[4], self._c, self._r, self._t
-        np.abs(c, r)
-        np.subtract(r, self._rc, t)
-        np.maximum(t, self._gap, out=t)
-        np.divide(self._band, t, t)
-        np.subtract(t, self._one, t)
-        # q of each pair (zero beyond the band); the limit factor of the formation term
-        np.maximum(t, self._zero, out=t)
-        np.multiply(factors, factors, factors)  # q^2
-        np.sign(offsets, offsets)  # unit vectors away from each point; a self pair (offset 0) gives 0
-        np.multiply(c, t, c)  # [unit q^2 ; a0 limited]
-        return np.matmul(self._point_gain, c, self._acc)
+            _matmul(self._gains, x4, a0)  # formation term (n, 2), before its limit
+            _subtract(zrow, pts, offsets)
+        _abs(c, r)
+        _subtract(r, rc, t)
+        _maximum(t, gap, out=t)
+        _divide(band, t, t)
+        _subtract(t, one, t)
+        _maximum(t, zero, out=t)  # q of each pair (zero beyond the band); the formation term's limit factor
+        _multiply(factors, factors, factors)  # q^2
+        _sign(offsets, offsets)  # unit vectors away from each point; a self pair (offset 0) gives 0
+        _multiply(c, t, c)  # [unit q^2 ; formation term limited]
+        return _matmul(gain, c, acc)
 
     def __call__(
         self,
@@ -375,10 +391,10 @@ class ControlStep:
             )
         acc = self._fused_accel(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps)
         s, a_max = self._s, self._a_max
-        np.abs(acc, s)
-        np.maximum(s, a_max, out=s)
-        np.divide(a_max, s, s)
-        return np.multiply(self._acc_ne, self._s_col)
+        _abs(acc, s)
+        _maximum(s, a_max, out=s)
+        _divide(a_max, s, s)
+        return _multiply(self._acc_ne, self._s_col)
 
     step = __call__
 
@@ -398,26 +414,20 @@ class ControlStep:
             raise FormationError(f"formation has {self.n} slots but {pos_ne_m.shape[0]} vehicles were given")
         if dt_s != self._dt:
             self._set_dt(dt_s)
-        self._advance(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps, self._vel_block_c)
-        return np.matmul(self._dt_row, self._vel_pos).reshape(self.n, 2), self._vel_block.copy()
-
-    def _advance(self, pos, vel, slots, slot_vel, vel_out: np.ndarray) -> None:
-        """The new velocities (n,) complex into ``vel_out`` and the velocity block of the states."""
-        acc = self._fused_accel(pos, vel, slots, slot_vel)
-        s, v_raw, v_new = self._s, self._v_raw, self._vel_block_c
-        np.abs(acc, s)
-        np.maximum(s, self._a_max, out=s)
-        np.divide(self._a_max_dt, s, s)  # dt * limit factor
-        np.multiply(acc, s, v_raw)
-        np.add(v_raw, v_new, v_raw)  # v + a dt (the velocity block still holds the current velocities)
-        np.abs(v_raw, s)  # speeds
-        if self._v_min is not None:
-            np.maximum(s, self._v_min, out=s)
-        np.minimum(s, self._v_max, out=s)
-        np.sign(v_raw, v_raw)  # direction; a zero velocity stays zero
-        np.multiply(v_raw, s, vel_out)
-        if vel_out is not v_new:
-            v_new[:] = vel_out
+        acc = self._fused_accel(pos_ne_m, vel_ne_mps, slot_pos_ne_m, slot_vel_ne_mps)
+        s, v_raw, v_new, a_max, a_max_dt, v_min, v_max = self._fa
+        _abs(acc, s)
+        _maximum(s, a_max, out=s)
+        _divide(a_max_dt, s, s)  # dt * limit factor
+        _multiply(acc, s, v_raw)
+        _add(v_raw, v_new, v_raw)  # v + a dt (the velocity block still holds the current velocities)
+        _abs(v_raw, s)  # speeds
+        if v_min is not None:
+            _maximum(s, v_min, out=s)
+        _minimum(s, v_max, out=s)
+        _sign(v_raw, v_raw)  # direction; a zero velocity stays zero
+        _multiply(v_raw, s, v_new)
+        return _matmul(self._dt_row, self._vel_pos).reshape(self.n, 2), self._vel_block.copy()
 
     def run(
         self,
@@ -517,24 +527,41 @@ class ControlStep:
         if dt_s != self._dt:
             self._set_dt(dt_s)
         v, s, q = self._v_int, self._s, self._q
-        np.multiply(accel_ne_mps2, self._dt_ne, v)
-        np.add(v, vel_ne_mps, v)  # v + a dt
-        np.abs(self._v_int_c, s)  # speeds
-        np.maximum(s, self._tiny, out=s)
-        if self._v_min is None:
-            np.minimum(s, self._v_max, out=q)
+        dt_ne, v_min, v_max = self._dt_ne, self._v_min, self._v_max
+        _multiply(accel_ne_mps2, dt_ne, v)
+        _add(v, vel_ne_mps, v)  # v + a dt
+        _abs(self._v_int_c, s)  # speeds
+        _maximum(s, self._tiny, out=s)
+        if v_min is None:
+            _minimum(s, v_max, out=q)
         else:
-            np.maximum(s, self._v_min, out=q)
-            np.minimum(q, self._v_max, out=q)
-        np.divide(q, s, q)
-        vel = np.multiply(v, self._q_col)
-        return np.add(pos_ne_m, np.multiply(vel, self._dt_ne, v)), vel
+            _maximum(s, v_min, out=q)
+            _minimum(q, v_max, out=q)
+        _divide(q, s, q)
+        vel = _multiply(v, self._q_col)
+        return _add(pos_ne_m, _multiply(vel, dt_ne, v)), vel
+
+    def velocity_command(self, vel_ne_mps: np.ndarray, accel_ne_mps2: np.ndarray, dt_s: float) -> np.ndarray:
+        """(n, 2) velocity setpoint as ``velocity_command(vel, accel, dt_s, params, formation)``."""
+        if not self._fused or accel_ne_mps2.shape != (self.n, 2):
+            v_min, v_max = self._plan.v_min_mps, self._plan.v_max_mps
+            return as_ne(_clamp_speed_c(as_complex(vel_ne_mps + accel_ne_mps2 * dt_s), v_min, v_max))
+        return self.integrate(self._zero_ne, vel_ne_mps, accel_ne_mps2, dt_s)[1]
 
     def _set_dt(self, dt_s: float) -> None:
         self._dt = dt_s
         self._a_max_dt = np.full(self.n, self.params.a_max_mps2 * dt_s)
         self._dt_row = np.array([dt_s, 1.0])
         self._dt_ne = np.full((self.n, 2), dt_s)
+        self._fa = (
+            self._s,
+            self._v_raw,
+            self._vel_block_c,
+            self._a_max,
+            self._a_max_dt,
+            self._v_min,
+            self._v_max,
+        )
 
 
 def _accel_sparse(
@@ -666,8 +693,23 @@ def velocity_command(
 ) -> np.ndarray:
     """(n, 2) velocity setpoint ``clamp(v + a dt)`` (eq. 14). ``leader_mask`` (n,) bool, or the Formation (faster:
     its limits are cached), selects the leader limits; None applies the follower limits to all."""
+    step = _last_step(leader_mask, params)
+    if step is not None:  # the formation control_accel just ran (or its leader mask)
+        return step.velocity_command(vel_ne_mps, accel_ne_mps2, dt_s)
     v_min, v_max = _limits_for(leader_mask, params)
     return as_ne(_clamp_speed_c(as_complex(vel_ne_mps + accel_ne_mps2 * dt_s), v_min, v_max))
+
+
+def _last_step(leader_mask: np.ndarray | Formation | None, params: ControlParams) -> ControlStep | None:
+    """This thread's latest ``ControlStep`` when it has these speed limits (same params, and ``leader_mask`` its
+    formation or that formation's ``leader_mask`` array) and the fused path; else None."""
+    last = getattr(_local, "last", None)
+    if last is None or last[2] is not params or not last[3]._fused:
+        return None
+    formation = last[0]
+    if leader_mask is formation or leader_mask is formation.__dict__.get("leader_mask"):
+        return last[3]
+    return None
 
 
 def integrate(
@@ -681,9 +723,9 @@ def integrate(
     """(pos (n, 2), vel (n, 2)) after one step of eqs. (14)-(15): ``v' = clamp(v + a dt)``, ``p' = p + v' dt``.
 
     ``leader_mask`` as in ``velocity_command``."""
-    last = getattr(_local, "last", None)
-    if last is not None and last[0] is leader_mask and last[2] is params and last[3]._fused:
-        return last[3].integrate(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s)  # the step control_accel just ran
+    step = _last_step(leader_mask, params)
+    if step is not None:  # the formation control_accel just ran (or its leader mask)
+        return step.integrate(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s)
     return _integrate_plain(pos_ne_m, vel_ne_mps, accel_ne_mps2, dt_s, params, leader_mask)
 
 

@@ -11,6 +11,7 @@ from groundstation.core import (
     integrate,
     make_formation,
     slot_positions_ne,
+    velocity_command,
 )
 from groundstation.core.control import _accel_sparse, _integrate_plain
 
@@ -42,6 +43,10 @@ def test_prepared_step_equals_the_pair_sparse_step(shape, n, m, rule, v_min):
             control_accel(pos, vel, slots, slot_vel, f, obstacles, params), want, rtol=1e-9, atol=1e-9
         )
         want_pv = _integrate_plain(pos, vel, want, 0.05, params, f)
+        for mask in (f, f.leader_mask):
+            assert np.allclose(
+                velocity_command(vel, got, 0.05, params, mask), want_pv[1], rtol=1e-9, atol=1e-9
+            )
         for got_pv in (
             step.advance(pos, vel, slots, slot_vel, 0.05),
             integrate(pos, vel, got, 0.05, params, f),
