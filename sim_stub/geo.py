@@ -3,6 +3,7 @@ and each vehicle's local NED frame (origin at its boot position, as PX4's EKF or
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,10 +19,37 @@ class Geodetic:
     alt_m: float
 
 
+_A = 6378137.0  # WGS-84 semi-major axis, m
+_F = 1 / 298.257223563
+_B = _A * (1 - _F)
+_E2 = _F * (2 - _F)  # first eccentricity squared
+_EP2 = _E2 / (1 - _E2)  # second eccentricity squared
+
+
+@functools.lru_cache(maxsize=8)
+def _ned_basis(ref: Geodetic) -> tuple[np.ndarray, np.ndarray]:
+    """ECEF position (3,) of ref and the (3, 3) matrix whose columns are north, east, down in ECEF."""
+    lat, lon = np.radians(ref.lat_deg), np.radians(ref.lon_deg)
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    n = _A / np.sqrt(1 - _E2 * sl * sl)
+    origin = np.array([(n + ref.alt_m) * cl * co, (n + ref.alt_m) * cl * so, (n * (1 - _E2) + ref.alt_m) * sl])
+    basis = np.array([[-sl * co, -so, -cl * co], [-sl * so, co, -cl * so], [cl, 0.0, -sl]])
+    return origin, basis
+
+
 def ned_to_geodetic(pos_ned_m: np.ndarray, ref: Geodetic) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Geodetic (lat_deg, lon_deg, alt_m), each (N,), of (N, 3) NED points around ref."""
-    return pymap3d.ned2geodetic(pos_ned_m[:, 0], pos_ned_m[:, 1], pos_ned_m[:, 2],
-                                ref.lat_deg, ref.lon_deg, ref.alt_m)
+    """Geodetic (lat_deg, lon_deg, alt_m), each (N,), of (N, 3) NED points around ref.
+
+    Closed form (NED -> ECEF, then Bowring's formula): agrees with pymap3d.ned2geodetic to well under a
+    millimetre near the ground, at a fraction of its cost (this runs every physics tick for every vehicle)."""
+    origin, basis = _ned_basis(ref)
+    x, y, z = (origin[:, None] + basis @ pos_ned_m.T)
+    p = np.hypot(x, y)
+    theta = np.arctan2(z * _A, p * _B)
+    lat = np.arctan2(z + _EP2 * _B * np.sin(theta) ** 3, p - _E2 * _A * np.cos(theta) ** 3)
+    sin_lat = np.sin(lat)
+    alt = p * np.cos(lat) + z * sin_lat - _A * np.sqrt(1 - _E2 * sin_lat * sin_lat)
+    return np.degrees(lat), np.degrees(np.arctan2(y, x)), alt
 
 
 def geodetic_to_ned(point: Geodetic, ref: Geodetic) -> np.ndarray:
