@@ -7,7 +7,7 @@ import numpy as np
 from tests.flight.harness import Flight, Sample, mission
 
 SETTLE_S = 3.0  # after a switch's transition ends, the formation error must be under the bound
-FORMATION_ERROR_BOUND_M = 2.0
+FORMATION_ERROR_BOUND_M = 2.5  # truth vs slot; includes lag behind the gotos' velocity steps (2 m/s)
 
 
 def settled_errors(samples: list[Sample], transition_s: float) -> dict[str, float]:

@@ -29,6 +29,14 @@ async def wait_event(flight: Flight, needle: str, timeout_s: float = 8.0) -> str
         await asyncio.sleep(0.05)
 
 
+async def drop_link_on_the_way(flight: Flight, system_id: int) -> None:
+    """Run the mission; one second into its goto, the vehicle's link goes down both ways."""
+    await flight.station.run_mission()
+    await flight.wait_step("goto")
+    await asyncio.sleep(1.0)
+    flight.swarm.inject(system_id, "link_down")
+
+
 def speed(truth) -> float:
     return float(np.hypot(*truth.vel_ned_mps[:2]))
 
@@ -52,10 +60,8 @@ async def test_demo_completes_with_20_percent_loss_and_100_ms_latency_on_every_l
 async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_returns() -> None:
     survey = mission("survey-line.yaml")
     async with Flight(survey) as flight:
-        await flight.station.run_mission()
-        await flight.wait_step("goto")
-        await asyncio.sleep(1.0)
-        flight.swarm.inject(4, "link_down")
+        await drop_link_on_the_way(flight, 4)
+        dropped_at = np.array(flight.truth()[3].pos_ned_m[:2])
         assert "dropped from the formation, the others go on" in await wait_event(flight, "vehicle 4 stale")
         truth = await flight.wait_truth(lambda tr: tr[3].mode == HOLD, "vehicle 4 in hold (offboard loss)")
         assert all(t.mode == "OFFBOARD" and speed(t) > 1.0 for t in truth[:3]), truth  # the others go on
@@ -64,19 +70,19 @@ async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_retur
         result = await flight.station.wait_mission()
         end = flight.truth()
     assert result.ok, result
-    final_north = [t.pos_ned_m[0] for t in end[:3]]
-    assert max(final_north) < 3.0  # the three flew the whole survey back to the south edge
-    assert end[3].pos_ned_m[0] > 3.0 and end[3].pos_ned_m[1] < -5.0  # vehicle 4 stayed where it was left
+    assert all(
+        t.pos_ned_m[0] < 3.0 and t.pos_ned_m[1] > 3.0 for t in end[:3]
+    )  # the three flew the whole survey
+    assert (
+        np.linalg.norm(np.array(end[3].pos_ned_m[:2]) - dropped_at) < 6.0
+    )  # 4 stopped (and landed) near there
     assert all(t.landed and not t.armed for t in end), end
 
 
 async def test_a_leader_whose_link_drops_makes_everyone_hold() -> None:
     survey = mission("survey-line.yaml")
     async with Flight(survey) as flight:
-        await flight.station.run_mission()
-        await flight.wait_step("goto")
-        await asyncio.sleep(1.0)
-        flight.swarm.inject(1, "link_down")
+        await drop_link_on_the_way(flight, 1)
         assert "all vehicles hold" in await wait_event(flight, "vehicle 1 stale")
         truth = await flight.wait_truth(lambda tr: all(t.mode == HOLD for t in tr), "everyone in hold", 6.0)
         result = await flight.station.wait_mission()
