@@ -196,9 +196,11 @@ class Station:
             return "not connected"
         if command.startswith("mission_"):
             return self._runner.check(command)
-        self._telemetry = self.link.all_telemetry()  # fresh: a command may have just changed it
+        fresh = (
+            self.link.all_telemetry()
+        )  # a command may have just changed it (and the TUI calls from its thread)
         ids = self._targets(system_id)
-        tel = {i: self._telemetry.get(i) for i in ids}
+        tel = {i: fresh[i] for i in ids}
         now = self._clock()
         lost = [
             i
@@ -221,7 +223,7 @@ class Station:
         if command == "formation_start":
             if self._formation_active:
                 return "already flying in formation"
-            return _first(self._ids, lambda i: not self._telemetry[i].in_air, "not in air")
+            return _first(self._ids, lambda i: not fresh[i].in_air, "not in air")
         if command == "formation_stop":
             return None if self._formation_active else "not flying in formation"
         if command == "set_formation":
@@ -426,12 +428,8 @@ class Station:
         return run
 
     async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
-        self._telemetry = self.link.all_telemetry()
-        ids = [
-            i
-            for i in self._ids
-            if i != exclude and (t := self._telemetry[i]).in_air and t.flight_mode != "HOLD"
-        ]
+        fresh = self.link.all_telemetry()
+        ids = [i for i in self._ids if i != exclude and fresh[i].in_air and fresh[i].flight_mode != "HOLD"]
         results = await self.link.for_all(self.link.hold, ids)
         bad = [i for i, e in results.items() if e is not None]
         self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else ""),
@@ -440,8 +438,8 @@ class Station:
     async def _stop_streaming_into_hold(self, reason: str) -> None:
         """Formation off; every vehicle that is in OFFBOARD goes to HOLD. Never leaves stale setpoints."""
         streaming = self._formation_off(reason)
-        ids = [i for i in self._ids if i in streaming or self._telemetry.get(i, None) is not None
-               and self._telemetry[i].flight_mode == "OFFBOARD"]  # fmt: skip
+        fresh = self.link.all_telemetry()
+        ids = [i for i in self._ids if i in streaming or fresh[i].flight_mode == "OFFBOARD"]
         if not ids:
             return
         results = await self.link.for_all(self.link.stop_offboard, ids)
@@ -587,7 +585,7 @@ class Station:
 
     async def mission_takeoff(self, altitude_m: float | None) -> None:
         """Arm whoever is not armed, take off all (to ``altitude_m`` or the mission altitude)."""
-        if any(not self._telemetry[i].armed for i in self._ids):
+        if any(not t.armed for t in self.link.all_telemetry().values()):
             try:
                 await self._each("arm", None, self._arm_if_needed, checked=True)
             except CommandRefused:  # nobody takes off alone: disarm whoever did arm, then report the refusal
