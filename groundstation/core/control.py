@@ -182,20 +182,23 @@ def _plan(formation: Formation, params: ControlParams) -> _Plan:
     return plan
 
 
-@lru_cache(maxsize=64)
-def _build_plan(formation: Formation, params: ControlParams) -> _Plan:
+def _dense_gains(formation: Formation, params: ControlParams) -> np.ndarray:
+    """(n, 2n) -[Gp Gv] / mass: tracking accel = gains @ [x_hat; v_hat] (rows: leader PD or stress)."""
     lead = formation.leader_mask[:, None]
     eye = np.eye(formation.n)
-    g_p = np.where(
-        lead, params.leader_kp * eye, params.kp * formation.stress
-    )  # (n, n) rows: leader PD or stress
+    g_p = np.where(lead, params.leader_kp * eye, params.kp * formation.stress)
     g_v = np.where(lead, params.leader_kv * eye, params.kv * formation.stress)
+    return np.hstack([g_p, g_v]) / -params.mass_kg
+
+
+@lru_cache(maxsize=64)
+def _build_plan(formation: Formation, params: ControlParams) -> _Plan:
     v_min, v_max = _speed_limits(formation.leader_mask, params)
     sense = {"clockwise": 1j, "counterclockwise": -1j}.get(params.rotation_rule)
     fixed = sense is not None and params.eta1 >= 1.0
     gain = params.beta1 * (1.0 + sense * params.zeta1) / params.mass_kg if fixed else None
     low_rank = _low_rank(formation, params)
-    gains = None if low_rank is not None else np.hstack([g_p, g_v]) / -params.mass_kg
+    gains = None if low_rank is not None else _dense_gains(formation, params)
     return _Plan(gains, v_min, v_max, 1.0 / params.mass_kg, gain, low_rank)
 
 
@@ -214,10 +217,10 @@ def _speed_limits(
 
 # numpy >= 2: sign(z) = z / |z| for complex z, sign(0) = 0 (numpy 1 took the sign of the real part)
 _SIGN_IS_UNIT = bool(np.sign(np.complex128(3.0 + 4.0j)) == 0.6 + 0.8j)
-_FUSED_MAX_CELLS = 2048  # the fused step evaluates all n (n + m + 1) pairs: only for small problems
-_ONE_MATMUL_MAX = (
-    4096  # below this many (rows x columns), one matmul gives all offsets and the formation term
-)
+# the fused step evaluates all n (n + m + 1) pairs: only for small problems
+_FUSED_MAX_CELLS = 2048
+# below this many (rows x columns), one matmul gives all offsets and the formation term
+_ONE_MATMUL_MAX = 4096
 
 
 _abs, _add, _concatenate, _divide, _matmul = np.abs, np.add, np.concatenate, np.divide, np.matmul
@@ -232,8 +235,8 @@ class ControlStep:
     slot_vel, dt_s)`` is both in one call, returning (pos (n, 2), vel (n, 2)); ``run`` fills whole (T, n, 2)
     trajectories. Returned arrays are new (never views of the work buffers).
 
-    Small problems (dense gains, fixed-sense rotation, n (n + m + 1) <= 2048) take a fused path: the offsets of
-    every vehicle from every point (points = the vehicles, for separation, then the obstacle centres) and the
+    Small problems (fixed-sense rotation, n (n + m + 1) <= 2048, e.g. 16 vehicles among 30 obstacles) take a
+    fused path: the offsets of every vehicle from every point (points = the vehicles, for separation, then the obstacle centres) and the
     formation term share one (n + m + 1, n) complex work array (north + 1j east), so the band arithmetic, the first
     acceleration limit and the sum of all forces are a dozen numpy calls whatever n and m are (numpy's per-call
     overhead dominates at small n). Larger problems, the ``paper`` rotation rule and ``eta1 < 1`` use the
@@ -253,7 +256,6 @@ class ControlStep:
         k = (self.n if separation else 0) + m
         self._fused = (
             _SIGN_IS_UNIT
-            and plan.low_rank is None
             and (m == 0 or plan.obstacle_gain is not None)
             and self.n * (k + 1) <= _FUSED_MAX_CELLS
         )
@@ -268,7 +270,9 @@ class ControlStep:
         x = np.empty((4 * n + m, 2))
         x[4 * n :] = obs.centers_ne_m
         xc = x.view(np.complex128)[:, 0]
-        g = plan.gains  # (n, 2n) on [x_hat; v_hat]
+        g = (
+            plan.gains if plan.gains is not None else _dense_gains(self.formation, params)
+        )  # (n, 2n) on [x_hat; v_hat]
         self._gains = np.hstack([-g[:, :n], -g[:, n:], g[:, n:], g[:, :n]])  # on [slots; slot_vel; vel; pos]
         first = 3 * n if separation else 4 * n  # row of x of the first point
         # small problems: one (n (k + 1), 4n + m) matrix maps x to all offsets and the formation term at once
