@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import errno
-import gc
 import logging
 import math
 import random
@@ -281,7 +280,6 @@ class SwarmEngine:
         """Tick at physics_hz until stop(); deadline-scheduled, lateness recorded."""
         loop = asyncio.get_running_loop()
         period = 1.0 / self.config.physics_hz
-        gc.freeze()  # long-lived objects (modules, vehicles) out of the collector's way: no 20+ ms full collections
         next_t = loop.time()
         last = self.now_s()
         while not self._stopping.is_set():
