@@ -190,6 +190,7 @@ class Telemetry:
         sid = self._vehicle.system_id
         self._due_s = {msg_id: now_s + interval * ((sid * 0.618034 + k * 0.381966) % 1.0)
                        for k, (msg_id, interval) in enumerate(self._interval_s.items())}
+        self._due_s[M.MAVLINK_MSG_ID_HEARTBEAT] = now_s  # announce at once on boot, as PX4 does
         self._next_s = now_s  # earliest due time of any stream
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
