@@ -292,9 +292,7 @@ class Vehicle:
         return px4.ACCEPTED
 
     def _cmd_takeoff(self, p: tuple[float, ...], sender: tuple[int, int], now_s: float) -> int:
-        if not self.armed:
-            self.statustext(SEV_CRITICAL, "Takeoff denied: vehicle not armed")
-            return px4.TEMPORARILY_REJECTED
+        # Like PX4 (user mode intention), a disarmed vehicle switches to TAKEOFF too and climbs once armed.
         if self.home_local_m is None or not self.gps_ok(now_s):
             self.statustext(SEV_CRITICAL, "Takeoff denied: no global position")
             return px4.TEMPORARILY_REJECTED

@@ -75,8 +75,17 @@ def test_disarm_in_the_air_is_refused_unless_forced(vehicle):
 
 def test_mode_and_command_refusals_use_px4_results(vehicle):
     v, sent = vehicle
-    assert command(v, sent, 0.1, 22) == M.MAV_RESULT_TEMPORARILY_REJECTED  # takeoff while disarmed
     assert command(v, sent, 0.1, 176, 1, 4, 4) == M.MAV_RESULT_DENIED  # AUTO.MISSION without a mission
     assert command(v, sent, 0.1, 176, 1, 6, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED  # OFFBOARD, no setpoints
     assert command(v, sent, 0.1, 42424) == M.MAV_RESULT_UNSUPPORTED
     assert v.mode == "AUTO.LOITER"
+
+
+def test_takeoff_while_disarmed_waits_in_takeoff_mode_and_climbs_once_armed(vehicle):
+    v, sent = vehicle
+    at(v, 0.0)
+    assert command(v, sent, 0.1, 22, *[float("nan")] * 7) == M.MAV_RESULT_ACCEPTED
+    assert v.mode == "AUTO.TAKEOFF" and not v.control(0.2).motors_on
+    assert command(v, sent, 0.3, 400, 1) == M.MAV_RESULT_ACCEPTED
+    out = v.control(0.4)
+    assert out.motors_on and out.vel_ned_mps[2] == pytest.approx(-1.5)  # MPC_TKO_SPEED, up
