@@ -87,7 +87,8 @@ def _fault(value: str) -> FaultSpec:
 @click.option("--latency-ms", default=0.0, type=click.FloatRange(0), help="added one-way latency")
 @click.option("--jitter-ms", default=0.0, type=click.FloatRange(0), help="uniform +- jitter on the latency")
 @click.option("--truth-log", type=click.Path(dir_okay=False, writable=True), help="CSV (or .jsonl) truth log")
-@click.option("--truth-log-hz", default=10.0, show_default=True, type=click.FloatRange(0.1, 100))
+@click.option("--truth-log-hz", default=10.0, show_default=True, type=click.FloatRange(1, 100),
+              help="truth rows per second per vehicle (the file is flushed at least every second)")
 @click.option("--control-port", type=click.IntRange(0, 65535), default=None,
               help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
 @click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter")

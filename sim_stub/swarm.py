@@ -109,6 +109,8 @@ class SwarmEngine:
             raise ValueError("system ids must stay within 1..250")
         if config.profile not in ("px4", "light"):
             raise ValueError(f"unknown telemetry profile {config.profile!r} (px4 or light)")
+        if config.truth_log and not 1.0 <= config.truth_log_hz <= 100.0:
+            raise ValueError("truth_log_hz must be within 1..100 (the log is flushed at least every second)")
         unknown = set(config.params) - set(px4.PARAMS)
         if unknown:
             raise ValueError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
