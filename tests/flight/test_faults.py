@@ -141,7 +141,7 @@ async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
     assert all(t.landed and not t.armed for t in end), end
 
 
-async def test_the_station_holds_before_the_geofence() -> None:
+async def test_a_paused_mission_stops_in_place_then_resumes_and_holds_before_the_geofence() -> None:
     corridor = mission("geofence-corridor.yaml")
     steps = [
         *corridor.steps[:2],
@@ -150,6 +150,16 @@ async def test_the_station_holds_before_the_geofence() -> None:
     fence_north_m = max(n for n, _ in corridor.geofence.polygon_ned_m)
     async with Flight(corridor.model_copy(update={"steps": steps})) as flight:
         await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await asyncio.sleep(1.0)
+        await flight.station.pause_mission()  # the formation stays in offboard, its reference frozen
+        paused = await flight.wait_truth(
+            lambda tr: all(speed(t) < 0.3 for t in tr), "paused formation at rest", 8.0
+        )
+        assert (
+            all(t.mode == "OFFBOARD" for t in paused) and flight.station.snapshot().mission_state == "paused"
+        )
+        await flight.station.resume_mission()
         result = await flight.station.wait_mission()
         end = await flight.wait_truth(
             lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "at rest", 6.0
