@@ -159,6 +159,8 @@ async def test_a_paused_mission_stops_in_place_then_resumes_and_holds_before_the
         assert (
             all(t.mode == "OFFBOARD" for t in paused) and flight.station.snapshot().mission_state == "paused"
         )
+        await asyncio.sleep(0.5)
+        assert all(speed(t) < 0.5 for t in flight.truth())  # and stays there
         await flight.station.resume_mission()
         result = await flight.station.wait_mission()
         end = await flight.wait_truth(
