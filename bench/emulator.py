@@ -153,7 +153,7 @@ def measure(count: int, warmup_s: float, seconds: float) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", default="16,32,48,64,80,96,128", help="swarm sizes to try, ascending")
+    parser.add_argument("--sizes", default="16,32,48,64,80,96,128,160,192", help="swarm sizes to try, ascending")
     parser.add_argument("--seconds", type=float, default=8.0, help="measuring window per size")
     parser.add_argument("--warmup", type=float, default=3.0)
     parser.add_argument("--json", action="store_true", help="print one JSON object")
