@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -67,3 +69,13 @@ def test_textual_is_confined_to_the_tui_package() -> None:
 def test_emulator_and_station_do_not_import_each_other() -> None:
     assert _offenders(_sources("sim_stub"), ("groundstation",)) == []
     assert _offenders(_sources("groundstation"), ("sim_stub",)) == []
+
+
+def test_checking_a_mission_does_not_load_mavsdk() -> None:
+    """``groundstation check`` (schema, loader, URL parsing) starts without paying for mavsdk's import."""
+    code = (
+        "import sys, groundstation.cli, groundstation.mission.loader, groundstation.link.urls, groundstation.link;"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'mavsdk'))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "[]"
