@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from groundstation.core import ROTATION_RULES, ControlParams
+from groundstation.errors import MissionErrors
 from groundstation.mission.convert import control_params, geofence, obstacles_ne
 from groundstation.mission.loader import parse_mission
 
@@ -43,3 +45,18 @@ def test_geofence_has_the_altitude_limits() -> None:
     fence = geofence(parse_mission(MISSION))
     assert fence is not None and fence.radius_m == 200.0 and fence.max_alt_m == 30.0
     assert fence.min_alt_m == 2.0  # the default limits.min_altitude_m
+
+
+def test_a_mission_without_rotation_rule_loads_checks_and_builds_the_core_default() -> None:
+    text = MISSION.replace(", rotation_rule: counterclockwise", "")
+    assert "rotation_rule" not in text
+    mission = parse_mission(text)  # validates and runs the semantic checks
+    assert mission.gains.rotation_rule == ControlParams().rotation_rule == "clockwise"
+    assert control_params(mission).rotation_rule == "clockwise"
+
+
+def test_rotation_rule_accepts_exactly_the_core_rules() -> None:
+    for rule in ROTATION_RULES:
+        assert control_params(parse_mission(MISSION.replace("counterclockwise", rule))).rotation_rule == rule
+    with pytest.raises(MissionErrors, match="rotation_rule"):
+        parse_mission(MISSION.replace("counterclockwise", "combined"))
