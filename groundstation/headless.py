@@ -3,7 +3,8 @@
 With ``--sim`` the emulator is started first as a **subprocess** (``python -m sim_stub``; groundstation never
 imports it) for the mission's fleet, on the mission's ports when they are free (else on free ones), with the
 mission's ``sim:`` start layout. Ctrl-C in flight aborts the mission: every vehicle holds, then a clean exit.
-Exit code: 0 when every step was done, 1 when the mission failed or was refused, 130 after Ctrl-C.
+Exit code: 0 when every step was done, 1 when the mission failed or was refused, 2 when the vehicles could not be
+reached (one error line naming them), 130 after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -16,13 +17,13 @@ import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
 
-from groundstation.errors import GroundStationError
+from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.link.urls import parse_connection
 from groundstation.mission.schema import Mission
 from groundstation.state import Event, StationSnapshot
@@ -161,9 +162,10 @@ async def fly_mission(
     loop = asyncio.get_running_loop()
     interrupted = asyncio.Event()
     loop.add_signal_handler(signal.SIGINT, interrupted.set)
+    printer = _Printer(progress)
     try:
-        async with Station(mission, log_path=log_path, on_event=_printer(progress)) as station:
-            if await _unless_interrupted(interrupted, station.connect()):
+        async with Station(mission, log_path=log_path, on_event=printer) as station:
+            if await _unless_interrupted(interrupted, printer.connecting(station.connect())):
                 await station.run_mission()
                 waiter = asyncio.ensure_future(station.wait_mission())
                 while not await _unless_interrupted(interrupted, asyncio.shield(waiter), timeout_s=1.0):
@@ -201,21 +203,47 @@ async def _unless_interrupted(
     return True
 
 
-def _printer(stream: TextIO | None) -> Callable[[Event], None] | None:
-    """Events to stderr (MAVSDK's connection chatter left out)."""
-    if stream is None:
-        return None
+class _Printer:
+    """Events to stderr (MAVSDK's connection chatter left out).
 
-    def show(event: Event) -> None:
-        if event.kind != "link" or event.level != "info":
-            who = (
-                f"vehicle {event.system_id}: "
-                if event.system_id is not None and str(event.system_id) not in event.text
-                else ""
-            )
-            print(f"[{event.level}] {who}{event.text}", file=stream, flush=True)
+    A refused connect is the one failure that leaves ``fly`` as an error (the CLI prints it, with the missing
+    vehicles), so its event is not printed as well: events during :meth:`connecting` wait until the connect ends.
+    """
 
-    return show
+    def __init__(self, stream: TextIO | None) -> None:
+        self._stream = stream
+        self._held: list[Event] | None = None
+
+    def __call__(self, event: Event) -> None:
+        if self._held is not None:
+            self._held.append(event)
+        else:
+            self._show(event)
+
+    async def connecting(self, connect: Awaitable[None]) -> None:
+        """Await ``connect``; on CommandRefused drop the event saying the same, then print the rest."""
+        self._held = []
+        dropped = None
+        try:
+            await connect
+        except CommandRefused as exc:
+            dropped = exc.reason
+            raise
+        finally:
+            held, self._held = self._held, None
+            for event in held:
+                if not (event.level == "error" and event.text == dropped):
+                    self._show(event)
+
+    def _show(self, event: Event) -> None:
+        if self._stream is None or (event.kind == "link" and event.level == "info"):
+            return
+        who = (
+            f"vehicle {event.system_id}: "
+            if event.system_id is not None and str(event.system_id) not in event.text
+            else ""
+        )
+        print(f"[{event.level}] {who}{event.text}", file=self._stream, flush=True)
 
 
 def run_fly(

@@ -76,3 +76,19 @@ def test_ctrl_c_in_flight_leaves_every_vehicle_holding(tmp_path) -> None:
     end = last_truth(truth_log)
     assert sorted(end) == [1, 2, 3, 4]
     assert all(r["mode"] == HOLD and r["armed"] and not r["landed"] for r in end.values()), end
+
+
+def test_fly_without_vehicles_says_once_which_are_missing() -> None:
+    gcs, _ = free_port_blocks(4)  # free ports, no emulator: nobody answers
+    done = subprocess.run(
+        [sys.executable, "-m", "groundstation", "fly", str(MISSIONS / "demo.yaml"), "--gcs-base-port", str(gcs)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode != 0
+    assert "Traceback" not in done.stderr
+    assert done.stderr.count("not found") == 1, done.stderr
+    assert "vehicles 1, 2, 3, 4 not found" in done.stderr
+    assert f"udpin://127.0.0.1:{gcs}" in done.stderr
