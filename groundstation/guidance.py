@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.core.apf import Obstacles
-from groundstation.core.control import clamp_norm, control_accel, velocity_command
+from groundstation.core.control import ControlStep, clamp_norm
 from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import FormationError
@@ -58,6 +58,7 @@ class Guidance:
         self.time_s = 0.0
         self._sample = self._reference.at(0.0)
         self._vel_cmd_ne: np.ndarray | None = None
+        self._control: ControlStep | None = None  # of the formation in force, the obstacles and the params
         self._path = tuple(tuple(map(float, p)) for p in self.mission_reference.path_ne_m())
 
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
@@ -172,6 +173,15 @@ class Guidance:
         self._steps = manual.steps
         self.in_mission, self.time_s = False, 0.0
 
+    def _control_step(self, sample: ReferenceSample) -> ControlStep:
+        """The prepared control step of ``sample``'s formation with the placed obstacles and the params,
+        rebuilt only when the formation in force or the obstacles change."""
+        control = self._control
+        formation, obstacles = sample.formation, self.obstacles_core
+        if control is None or control.formation is not formation or control.obstacles is not obstacles:
+            control = self._control = ControlStep(formation, obstacles, self.params)
+        return control
+
     # -- one tick ------------------------------------------------------------------------------------------
 
     def step(
@@ -189,18 +199,23 @@ class Guidance:
             self.time_s += dt_s
         s = self._sample = self._reference.at(self.time_s)
         slot_vel = s.slots_vel_ne_mps if advance or not self.in_mission else np.zeros_like(s.slots_vel_ne_mps)
-        known = active & np.isfinite(pos_ned_m).all(axis=1) & np.isfinite(vel_ned_mps).all(axis=1)
-        pos_ne = np.where(known[:, None], pos_ned_m[:, :2], s.slots_ne_m)
+        known = active & np.isfinite(np.concatenate((pos_ned_m, vel_ned_mps), axis=1)).all(axis=1)
+        known_col = known[:, None]
+        pos_ne = np.where(known_col, pos_ned_m[:, :2], s.slots_ne_m)
         if self._vel_cmd_ne is None:
-            self._vel_cmd_ne = np.where(known[:, None], vel_ned_mps[:, :2], slot_vel)
-        vel_ne = np.where(known[:, None], self._vel_cmd_ne, slot_vel)  # the velocity state: see module doc
-        accel = control_accel(pos_ne, vel_ne, s.slots_ne_m, slot_vel, s.formation, self.obstacles_core,
-                              self.params)  # fmt: skip
-        cmd_ne = velocity_command(vel_ne, accel, dt_s, self.params, s.formation.leader_mask)
-        self._vel_cmd_ne = cmd_ne
-        alt_err = -self.mission.altitude_m - np.nan_to_num(pos_ned_m[:, 2], nan=-self.mission.altitude_m)
-        down = np.clip(ALTITUDE_GAIN_PER_S * alt_err, -MAX_CLIMB_MPS, MAX_CLIMB_MPS)
-        vel = np.column_stack([clamp_norm(cmd_ne, self.params.v_max_mps), down])
-        err = np.linalg.norm(pos_ned_m[:, :2] - s.slots_ne_m, axis=1)
+            self._vel_cmd_ne = np.where(known_col, vel_ned_mps[:, :2], slot_vel)
+        vel_ne = np.where(known_col, self._vel_cmd_ne, slot_vel)  # the velocity state: see module doc
+        control = self._control_step(s)
+        accel = control(pos_ne, vel_ne, s.slots_ne_m, slot_vel)
+        cmd_ne = self._vel_cmd_ne = control.velocity_command(vel_ne, accel, dt_s)
+        down_m = pos_ned_m[:, 2]
+        alt_err_m = -self.mission.altitude_m - down_m
+        vel = np.empty((len(down_m), 3))
+        vel[:, :2] = clamp_norm(cmd_ne, self.params.v_max_mps)
+        # down-velocity toward the mission altitude; none where the altitude is unknown
+        climb = np.clip(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS, MAX_CLIMB_MPS)
+        vel[:, 2] = np.where(np.isnan(down_m), 0.0, climb)
+        offset = pos_ned_m[:, :2] - s.slots_ne_m
+        err = np.sqrt(np.einsum("nk,nk->n", offset, offset))
         yaw = np.full(len(vel), self.heading_deg)
         return GuidanceOutput(vel, yaw, s.slots_ne_m, err, s)

@@ -16,8 +16,10 @@ north, clockwise (``core.formation``); slot velocities are exact derivatives of 
 
 from __future__ import annotations
 
+import bisect
 import itertools
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -72,6 +74,11 @@ class _Blends:
     heading_rad: np.ndarray
     body_m: np.ndarray
     bulge_m: np.ndarray
+    _rows: tuple[tuple[float, float, bool], ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        rows = zip(self.start_s.tolist(), self.duration_s.tolist(), self.linear.tolist(), strict=True)
+        object.__setattr__(self, "_rows", tuple(rows))  # (start, duration, linear) per blend, Python scalars
 
     def weights(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ramp values and their time derivatives, each (T, K)."""
@@ -82,6 +89,22 @@ class _Blends:
         inside = (self.duration_s > 0) & (elapsed >= 0) & (elapsed <= self.duration_s)
         rate = np.where(inside, np.where(self.linear, 1.0, 6.0 * x * (1.0 - x)) / span, 0.0)
         return value, rate
+
+    def weights_at(self, t_s: float) -> tuple[list[float], list[float]]:
+        """Ramp values and their time derivatives (1/s) at one time, each K floats: ``weights`` in scalar
+        arithmetic (same operations, same results), cheaper than numpy for one time."""
+        values, rates = [], []
+        for start, duration, linear in self._rows:
+            elapsed = t_s - start
+            span = max(duration, 1e-12)
+            if duration > 0:
+                x = min(max(elapsed / span, 0.0), 1.0)
+            else:
+                x = float(elapsed >= 0)
+            values.append(x if linear else x * x * (3.0 - 2.0 * x))
+            inside = duration > 0 and 0 <= elapsed <= duration
+            rates.append((1.0 if linear else 6.0 * x * (1.0 - x)) / span if inside else 0.0)
+        return values, rates
 
 
 @dataclass(frozen=True)
@@ -99,6 +122,16 @@ class _Path:
     arc_radius_m: np.ndarray
     arc_angle0_rad: np.ndarray
     arc_rate_radps: np.ndarray
+    _start_list: list[float] = field(init=False, repr=False)
+    _rows: tuple[tuple, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # per segment, Python scalars: start, is_arc, p0 (n, e), vel (n, e), arc centre (n, e), radius, angle0,
+        # rate (``at_one``)
+        object.__setattr__(self, "_start_list", self.start_s.tolist())
+        columns = (self.start_s, self.is_arc, *self.p0_m.T, *self.vel_mps.T, *self.arc_center_m.T,
+                   self.arc_radius_m, self.arc_angle0_rad, self.arc_rate_radps)  # fmt: skip
+        object.__setattr__(self, "_rows", tuple(zip(*(c.tolist() for c in columns), strict=True)))
 
     def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centre position and velocity, each (T, 2)."""
@@ -114,6 +147,19 @@ class _Path:
         pos = np.where(arc, self.arc_center_m[k] + radius * radial, line_p)
         vel = np.where(arc, radius * self.arc_rate_radps[k][:, None] * tangent, self.vel_mps[k])
         return pos, vel
+
+    def at_one(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Centre position (m) and velocity (m/s), each (2,) north/east, at one time: ``at`` in scalar
+        arithmetic, cheaper than numpy for one time."""
+        k = min(max(bisect.bisect_right(self._start_list, t_s) - 1, 0), len(self._rows) - 1)
+        start, is_arc, p0_n, p0_e, v_n, v_e, c_n, c_e, radius, angle0, rate = self._rows[k]
+        dt = max(t_s - start, 0.0)
+        if not is_arc:
+            return np.array([p0_n + v_n * dt, p0_e + v_e * dt]), np.array([v_n, v_e])
+        angle = angle0 + rate * dt
+        cos, sin = math.cos(angle), math.sin(angle)
+        speed = radius * rate
+        return np.array([c_n + radius * cos, c_e + radius * sin]), np.array([speed * -sin, speed * cos])
 
 
 class _Builder:
@@ -257,14 +303,16 @@ class Reference:
     def __init__(self, builder: _Builder) -> None:
         mission = builder.mission
         cols = list(zip(*builder.segments, strict=True))
-        self._path = _Path(*(np.array(c, dtype=float) for c in cols))
-        self._path = _Path(**{**self._path.__dict__, "is_arc": self._path.is_arc.astype(bool)})
+        arrays = [np.array(c, dtype=float) for c in cols]
+        arrays[1] = arrays[1].astype(bool)  # is_arc
+        self._path = _Path(*arrays)
         self._blends = _Blends(*(np.array(column) for column in zip(*builder.blends, strict=True)))
         k = len(builder.blends)
         self._body_and_bulge = np.concatenate([self._blends.body_m, self._blends.bulge_m]).reshape(2 * k, -1)
         self.formations: tuple[Formation, ...] = tuple(builder.formations)
         """Formations in force, in order; ``ReferenceSamples.formation_index`` points here."""
         self._formation_start_s = np.array(builder.formation_start_s)
+        self._formation_start_list: list[float] = list(builder.formation_start_s)
         self.step_start_s: tuple[float, ...] = tuple(builder.step_start_s)
         """Mission time at which each step starts, seconds."""
         self.step_end_s: tuple[float, ...] = tuple(builder.step_end_s)
@@ -336,20 +384,32 @@ class Reference:
         )
 
     def at(self, t_s: float) -> ReferenceSample:
-        """The reference at mission time ``t_s`` (one control tick)."""
-        s = self.sample(np.array([t_s]))
-        step = int(s.step_index[0])
+        """The reference at mission time ``t_s`` (one control tick): ``sample([t_s])``'s values (to rounding),
+        by a single-time path (scalar arithmetic and a few small products: tens of microseconds, not hundreds)."""
+        t = float(t_s)
+        center, center_vel = self._path.at_one(t)
+        values, rates = self._blends.weights_at(t)
+        value, rate = np.array(values), np.array(rates)
+        heading = float(value @ self._blends.heading_rad)
+        heading_rate = float(rate @ self._blends.heading_rad)
+        phase = np.pi * value
+        weights = np.concatenate([value, np.sin(phase), rate, np.pi * np.cos(phase) * rate]).reshape(2, -1)
+        body, body_rate = (weights @ self._body_and_bulge).reshape(2, self.n, 2)
+        c, s = math.cos(heading), math.sin(heading)
+        rot_t = np.array([[c, s], [-s, c]])  # rotation_ne(heading).T: body rows (n, 2) -> NE rows
+        d_rot_t = np.array([[-s, c], [-c, -s]]) * heading_rate  # its time derivative, 1/s
+        step = min(max(bisect.bisect_right(self.step_start_s, t) - 1, 0), len(self.step_start_s) - 1)
         return ReferenceSample(
-            t_s=float(t_s),
-            slots_ne_m=s.slots_ne_m[0],
-            slots_vel_ne_mps=s.slots_vel_ne_mps[0],
-            center_ne_m=s.center_ne_m[0],
-            center_vel_ne_mps=s.center_vel_ne_mps[0],
-            heading_rad=float(s.heading_rad[0]),
-            formation=self.formations[int(s.formation_index[0])],
+            t_s=t,
+            slots_ne_m=body @ rot_t + center,
+            slots_vel_ne_mps=body @ d_rot_t + body_rate @ rot_t + center_vel,
+            center_ne_m=center,
+            center_vel_ne_mps=center_vel,
+            heading_rad=heading,
+            formation=self.formations[bisect.bisect_right(self._formation_start_list, t) - 1],
             step_index=step,
             step_text=self.step_texts[step],
-            done=bool(t_s >= self.duration_s),
+            done=t >= self.duration_s,
         )
 
     def path_ne_m(self, step_m: float = 5.0) -> np.ndarray:

@@ -83,3 +83,30 @@ def test_at_matches_sample() -> None:
     many = ref.sample(np.array([3.3]))
     np.testing.assert_allclose(one.slots_ne_m, many.slots_ne_m[0])
     np.testing.assert_allclose(one.slots_vel_ne_mps, many.slots_vel_ne_mps[0])
+
+
+def test_at_equals_sample_across_every_step_kind() -> None:
+    """The single-time path gives ``sample([t])``: takeoff, blends (waited, overlapping, turning), sharp and
+    rounded corners with and without face_path, holds, land and rtl, at their boundaries and in between."""
+    ref = _reference(
+        "  - takeoff\n  - formation: {shape: triangle, heading_deg: 30}\n"
+        "  - goto: {waypoints_ne_m: [[20, 2], [20, 30], [0, 30]], speed_mps: 2, corner_radius_m: 6,"
+        " face_path: true}\n"
+        "  - formation: {shape: line, heading_deg: 45, transition_s: 6, wait: false}\n  - hold: 3\n"
+        "  - formation: {shape: square, transition_s: 2}\n"
+        "  - goto: {waypoints_ne_m: [[0, 0], [-10, 5]], speed_mps: 3}\n"
+        "  - goto: {waypoints_ne_m: [[-20, 5], [-20, 20]], speed_mps: 1.5, corner_radius_m: 4}\n"
+        "  - land\n  - hold: 2\n  - rtl\n"
+    )
+    boundaries = [*ref.step_start_s, *ref.step_end_s, *ref._blends.start_s, *ref._path.start_s]
+    grid = np.linspace(-1.0, ref.duration_s + 1.0, 1501)
+    times = np.concatenate([grid, boundaries, np.add(boundaries, 1e-9)])
+    for t in times:
+        one, many = ref.at(t), ref.sample(np.array([t]))
+        for name in ("slots_ne_m", "slots_vel_ne_mps", "center_ne_m", "center_vel_ne_mps", "heading_rad"):
+            np.testing.assert_allclose(
+                getattr(one, name), getattr(many, name)[0], rtol=0, atol=1e-12, err_msg=name
+            )
+        assert one.formation is ref.formations[int(many.formation_index[0])]
+        assert one.step_index == many.step_index[0] and one.step_text == ref.step_texts[one.step_index]
+        assert one.done == (t >= ref.duration_s) and one.t_s == t
