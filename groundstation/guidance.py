@@ -213,7 +213,7 @@ class Guidance:
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = clamp_norm(cmd_ne, self.params.v_max_mps)
         # down-velocity toward the mission altitude; none where the altitude is unknown
-        climb = np.clip(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS, MAX_CLIMB_MPS)
+        climb = np.minimum(np.maximum(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS), MAX_CLIMB_MPS)
         vel[:, 2] = np.where(np.isnan(down_m), 0.0, climb)
         offset = pos_ned_m[:, :2] - s.slots_ne_m
         err = np.sqrt(np.einsum("nk,nk->n", offset, offset))

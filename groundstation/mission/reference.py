@@ -321,6 +321,7 @@ class Reference:
         """Human text of each step."""
         self.duration_s: float = float(builder.t)
         """Mission time at which the last step ends, seconds."""
+        self._last_formation_ne: tuple | None = None  # ``_formation_ne``'s latest ((values, rates), result)
 
     @classmethod
     def from_mission(cls, mission: Mission, start_center_ne_m: np.ndarray | None = None) -> Reference:
@@ -388,7 +389,29 @@ class Reference:
         by a single-time path (scalar arithmetic and a few small products: tens of microseconds, not hundreds)."""
         t = float(t_s)
         center, center_vel = self._path.at_one(t)
-        values, rates = self._blends.weights_at(t)
+        body_ne, body_vel_ne, heading = self._formation_ne(*self._blends.weights_at(t))
+        step = min(max(bisect.bisect_right(self.step_start_s, t) - 1, 0), len(self.step_start_s) - 1)
+        return ReferenceSample(
+            t_s=t,
+            slots_ne_m=body_ne + center,
+            slots_vel_ne_mps=body_vel_ne + center_vel,
+            center_ne_m=center,
+            center_vel_ne_mps=center_vel,
+            heading_rad=heading,
+            formation=self.formations[bisect.bisect_right(self._formation_start_list, t) - 1],
+            step_index=step,
+            step_text=self.step_texts[step],
+            done=t >= self.duration_s,
+        )
+
+    def _formation_ne(self, values: list[float], rates: list[float]) -> tuple[np.ndarray, np.ndarray, float]:
+        """Slots about the centre (n, 2) NE metres, their velocities (n, 2) m/s and the heading (radians) for
+        blend ramp values and rates (``_Blends.weights_at``). The last result is kept: between blends the ramps
+        stay put and a tick only moves the centre."""
+        key = (values, rates)
+        last = self._last_formation_ne
+        if last is not None and last[0] == key:
+            return last[1]
         value, rate = np.array(values), np.array(rates)
         heading = float(value @ self._blends.heading_rad)
         heading_rate = float(rate @ self._blends.heading_rad)
@@ -398,19 +421,9 @@ class Reference:
         c, s = math.cos(heading), math.sin(heading)
         rot_t = np.array([[c, s], [-s, c]])  # rotation_ne(heading).T: body rows (n, 2) -> NE rows
         d_rot_t = np.array([[-s, c], [-c, -s]]) * heading_rate  # its time derivative, 1/s
-        step = min(max(bisect.bisect_right(self.step_start_s, t) - 1, 0), len(self.step_start_s) - 1)
-        return ReferenceSample(
-            t_s=t,
-            slots_ne_m=body @ rot_t + center,
-            slots_vel_ne_mps=body @ d_rot_t + body_rate @ rot_t + center_vel,
-            center_ne_m=center,
-            center_vel_ne_mps=center_vel,
-            heading_rad=heading,
-            formation=self.formations[bisect.bisect_right(self._formation_start_list, t) - 1],
-            step_index=step,
-            step_text=self.step_texts[step],
-            done=t >= self.duration_s,
-        )
+        result = body @ rot_t, body @ d_rot_t + body_rate @ rot_t, heading
+        self._last_formation_ne = key, result
+        return result
 
     def path_ne_m(self, step_m: float = 5.0) -> np.ndarray:
         """The planned path of the formation centre, (k, 2) points about ``step_m`` apart or closer."""
