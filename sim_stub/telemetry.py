@@ -186,11 +186,12 @@ class Telemetry:
         """Back to the profile's default rates (boot), phase-shifted per vehicle to spread the load."""
         self._interval_s = {msg_id: 1.0 / hz for msg_id, hz in self._defaults.items()}
         # Spread each stream's phase over its interval (golden-ratio sequence over vehicles and streams),
-        # so that every physics tick carries about the same load.
+        # so that every physics tick carries about the same load. Heartbeats too: vehicles booted together
+        # would otherwise beat in phase, and MAVSDK's single callback thread then drops the burst of
+        # armed/mode/health updates of a large fleet (64 vehicles: arm confirmations lost).
         sid = self._vehicle.system_id
         self._due_s = {msg_id: now_s + interval * ((sid * 0.618034 + k * 0.381966) % 1.0)
                        for k, (msg_id, interval) in enumerate(self._interval_s.items())}
-        self._due_s[M.MAVLINK_MSG_ID_HEARTBEAT] = now_s  # announce at once on boot, as PX4 does
         self._next_s = now_s  # earliest due time of any stream
 
     def set_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
