@@ -72,7 +72,7 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
 @click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object (the summary) on stdout.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write the flight log (JSON lines) here.")
+              help="Write the flight log (JSON lines) here [default: flight-logs/<mission>-<UTC time>.jsonl].")
 @click.option("--gcs-base-port", type=click.IntRange(1, 65535), default=None,
               help="Listen for vehicle i on udpin://127.0.0.1:(P + i) instead of the mission's connections.")
 @click.option("--sim-truth-log", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -80,11 +80,13 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
 def fly(mission: Path, sim: bool, as_json: bool, log_path: Path | None, gcs_base_port: int | None,
         sim_truth_log: Path | None) -> None:
     """Fly a mission headless: progress on stderr, a summary at the end; exit 0 only when every step was done."""
+    from groundstation.flightlog import default_log_path
     from groundstation.headless import run_fly
     from groundstation.mission.loader import load_mission
 
     with user_errors():
-        code = run_fly(load_mission(mission), sim=sim, json_out=as_json, log_path=log_path,
+        loaded = load_mission(mission)
+        code = run_fly(loaded, sim=sim, json_out=as_json, log_path=log_path or default_log_path(loaded.name),
                        gcs_base_port=gcs_base_port, sim_truth_log=sim_truth_log)
     sys.exit(code)
 
@@ -106,11 +108,13 @@ def plot(log: Path, out_dir: Path | None) -> None:
 @click.argument("mission", type=click.Path(dir_okay=False, path_type=Path), default="missions/demo.yaml")
 @click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write the flight log (JSON lines) here.")
+              help="Write the flight log (JSON lines) here [default: flight-logs/<mission>-<UTC time>.jsonl].")
 def tui(mission: Path, sim: bool, log_path: Path | None) -> None:
     """Operator TUI over the same engine as fly (MISSION defaults to missions/demo.yaml); ? shows the keys."""
+    from groundstation.flightlog import default_log_path
     from groundstation.mission.loader import load_mission
     from groundstation.tui.run import run_tui
 
     with user_errors():
-        run_tui(load_mission(mission), sim=sim, log_path=log_path)
+        loaded = load_mission(mission)
+        run_tui(loaded, sim=sim, log_path=log_path or default_log_path(loaded.name))

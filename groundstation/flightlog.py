@@ -16,8 +16,10 @@ flush, and at once on warning/error events.
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, Any, Self
 
@@ -27,6 +29,15 @@ from groundstation.errors import GroundStationError
 from groundstation.state import Event, Obstacle
 
 FLUSH_INTERVAL_S = 1.0
+DEFAULT_LOG_DIR = Path("flight-logs")
+
+
+def default_log_path(mission_name: str, now: datetime | None = None) -> Path:
+    """Where a flight is logged when the operator names no file: ``flight-logs/<mission>-<UTC time>.jsonl``
+    under the working directory (every flight is logged; nothing is overwritten)."""
+    stamp = (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", mission_name).strip("_") or "mission"
+    return DEFAULT_LOG_DIR / f"{safe}-{stamp}.jsonl"
 
 
 class FlightLogWriter:

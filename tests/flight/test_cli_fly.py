@@ -16,7 +16,7 @@ from tests.flight.harness import MISSIONS
 HOLD = "AUTO.LOITER"
 
 
-def fly(*args: str) -> subprocess.Popen[str]:
+def fly(*args: str, cwd: Path | None = None) -> subprocess.Popen[str]:
     gcs, _ = free_port_blocks(4)
     cmd = [sys.executable, "-m", "groundstation", "fly", *args, "--sim", "--gcs-base-port", str(gcs)]
     return subprocess.Popen(
@@ -25,6 +25,7 @@ def fly(*args: str) -> subprocess.Popen[str]:
         stderr=subprocess.PIPE,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        cwd=cwd,
     )
 
 
@@ -58,7 +59,7 @@ def test_fly_sim_json_flies_the_corridor_and_writes_a_plottable_log(tmp_path) ->
 
 def test_ctrl_c_in_flight_leaves_every_vehicle_holding(tmp_path) -> None:
     truth_log = tmp_path / "truth.jsonl"
-    proc = fly(str(MISSIONS / "survey-line.yaml"), "--sim-truth-log", str(truth_log))
+    proc = fly(str(MISSIONS / "survey-line.yaml"), "--sim-truth-log", str(truth_log), cwd=tmp_path)
     try:
         deadline = time.monotonic() + 90
         assert proc.stderr is not None
@@ -76,9 +77,15 @@ def test_ctrl_c_in_flight_leaves_every_vehicle_holding(tmp_path) -> None:
     end = last_truth(truth_log)
     assert sorted(end) == [1, 2, 3, 4]
     assert all(r["mode"] == HOLD and r["armed"] and not r["landed"] for r in end.values()), end
+    # Nothing lost: with no --log the flight was still logged, under ./flight-logs, up to the interruption.
+    (log,) = (tmp_path / "flight-logs").glob("survey*.jsonl")
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert records[0]["type"] == "header"
+    assert sum(r["type"] == "tick" for r in records) > 20 * 5  # at least the ~5 s of flight before Ctrl-C
+    assert any(r["type"] == "event" and "hold" in r["text"].lower() for r in records)
 
 
-def test_fly_without_vehicles_says_once_which_are_missing() -> None:
+def test_fly_without_vehicles_says_once_which_are_missing(tmp_path) -> None:
     gcs, _ = free_port_blocks(4)  # free ports, no emulator: nobody answers
     done = subprocess.run(
         [sys.executable, "-m", "groundstation", "fly", str(MISSIONS / "demo.yaml"), "--gcs-base-port", str(gcs)],
@@ -86,6 +93,7 @@ def test_fly_without_vehicles_says_once_which_are_missing() -> None:
         text=True,
         timeout=60,
         check=False,
+        cwd=tmp_path,
     )
     assert done.returncode != 0
     assert "Traceback" not in done.stderr

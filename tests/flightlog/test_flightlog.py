@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from groundstation.errors import GroundStationError
-from groundstation.flightlog import FlightLogWriter, read_flight_log
+from groundstation.flightlog import FlightLogWriter, default_log_path, read_flight_log
 from groundstation.state import Event, Obstacle
 
 
@@ -51,3 +54,10 @@ def test_a_file_that_is_not_a_log_gives_one_clear_error(tmp_path) -> None:
         read_flight_log(path)
     with pytest.raises(GroundStationError, match="no such flight log"):
         read_flight_log(tmp_path / "missing.jsonl")
+
+
+def test_an_unnamed_flight_log_goes_to_a_fresh_timestamped_file_named_after_the_mission() -> None:
+    at = datetime(2026, 12, 13, 1, 2, 3, tzinfo=UTC)
+    assert default_log_path("demo", at) == Path("flight-logs/demo-20261213T010203Z.jsonl")
+    assert default_log_path("corridor / north leg", at).name == "corridor_north_leg-20261213T010203Z.jsonl"
+    assert default_log_path("demo", at) != default_log_path("demo", datetime(2026, 12, 13, 1, 2, 4, tzinfo=UTC))
