@@ -97,6 +97,8 @@ async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_
             await _until(lambda: station.check("arm") is None, 30, "connected and armable", station)
             await pilot.press("a")
             await until("all armed", lambda truth: all(t.armed for t in truth), 15)
+            # As the operator does: press take-off once it is enabled (armed telemetry lags truth by a heartbeat).
+            await _until(lambda: station.check("takeoff") is None, 10, "take-off possible", station)
             await pilot.press("t")
             await until(
                 "all at altitude", lambda truth: min(t.altitude_m for t in truth) > ALTITUDE_M - 0.7, 45
