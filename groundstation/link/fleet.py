@@ -43,6 +43,9 @@ STATUS_TEXT_GRACE_S = 0.3  # after a refusal, wait this long for the vehicle's S
 STATUS_TEXT_LOOKBACK_S = 0.5  # a STATUSTEXT this long before the command started can still explain it
 DISCOVERY_POLL_S = 0.5  # re-list systems at least this often while connecting
 DROPPED_POSITION_AGE_S = 1.0  # heartbeats timed out and positions this old: the vehicle dropped
+PARAM_DEADLINE_S = 20.0  # a parameter set is retried (and read back) this long before it counts as refused
+PARAM_RETRY_PAUSE_S = 0.2
+PARAM_TOLERANCE = 1e-3  # read-back value must match within this (REAL32 on the wire)
 
 _LOG_LEVEL = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
 _log_links: list[FleetLink] = []  # open links; MAVSDK's log subscription is process-global
@@ -303,12 +306,46 @@ class FleetLink:
                 system_id=system_id,
                 command="takeoff",
             )
-        await self._command(
-            vehicle,
-            "takeoff (MIS_TAKEOFF_ALT)",
-            lambda: plugins.action.set_takeoff_altitude(float(altitude_m)),
-        )
+        await self._set_takeoff_altitude(vehicle, plugins, float(altitude_m))
         await self._command(vehicle, "takeoff", plugins.action.takeoff)
+
+    async def _set_takeoff_altitude(self, vehicle: _Vehicle, plugins: _Plugins, altitude_m: float) -> int:
+        """Set MIS_TAKEOFF_ALT and read it back, retrying within ``PARAM_DEADLINE_S``; returns the tries taken.
+
+        On a lossy radio a PARAM_SET or its PARAM_VALUE echo is simply lost (MAVSDK then reports PARAMETER_ERROR
+        or TIMEOUT): that is not a refusal. Only a value still not confirmed by a read-back at the deadline is.
+        The number of tries goes to the event log whenever more than one was needed.
+        """
+        system_id = vehicle.spec.system_id
+        deadline_s = self._clock() + PARAM_DEADLINE_S
+        tries, last = 0, ""
+        while True:
+            tries += 1
+            try:
+                await plugins.action.set_takeoff_altitude(altitude_m)
+                read_m = float(await plugins.action.get_takeoff_altitude())
+            except MavsdkError as exc:
+                result = getattr(exc, "result", None)
+                last = result.name if result is not None else str(exc)
+            else:
+                if abs(read_m - altitude_m) <= PARAM_TOLERANCE:
+                    if tries > 1:
+                        self._emit(
+                            "link",
+                            f"vehicle {system_id}: MIS_TAKEOFF_ALT {altitude_m:g} m confirmed after {tries} tries",
+                            system_id,
+                            "warning",
+                        )
+                    return tries
+                last = f"read back {read_m:g} m"
+            if self._clock() + PARAM_RETRY_PAUSE_S >= deadline_s:
+                raise CommandRefused(
+                    f"MIS_TAKEOFF_ALT {altitude_m:g} m not confirmed after {tries} tries in "
+                    f"{PARAM_DEADLINE_S:g} s (last: {last})",
+                    system_id=system_id,
+                    command="takeoff",
+                )
+            await asyncio.sleep(PARAM_RETRY_PAUSE_S)
 
     async def hold(self, system_id: int) -> None:
         """Switch to HOLD (position hold in the air); confirmed from the flight mode telemetry."""

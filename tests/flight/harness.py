@@ -4,6 +4,7 @@ loopback ports, with a recorder that samples the emulator's ground truth next to
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,7 @@ class Flight:
     mission: Mission
     faults: list[FaultSpec] = field(default_factory=list)
     log_path: Path | None = None
+    truth_log: Path | None = None  # the emulator's own truth log (JSON lines, 100 Hz), read by ``truth_log_rows``
     samples: list[Sample] = field(default_factory=list)
 
     async def __aenter__(self) -> Self:
@@ -69,6 +71,8 @@ class Flight:
                 vehicle_base_port=veh,
                 layout_ne_m=layout,
                 faults=list(self.faults),
+                truth_log=str(self.truth_log) if self.truth_log else None,
+                truth_log_hz=100.0,
             )
         )
         self.mission = with_gcs_ports(self.mission, gcs)
@@ -100,6 +104,12 @@ class Flight:
 
     def truth(self) -> list[VehicleTruth]:
         return self.swarm.truth()
+
+    def truth_log_rows(self) -> list[VehicleTruth]:
+        """Every row of the emulator's truth log (after the flight: the log is closed with the swarm)."""
+        assert self.truth_log is not None, "Flight(truth_log=...) not given"
+        lines = self.truth_log.read_text(encoding="utf-8").splitlines()
+        return [VehicleTruth.from_dict(json.loads(line)) for line in lines]
 
     async def wait_step(self, text: str, timeout_s: float = 60.0) -> None:
         """Until the mission's current step text contains ``text``."""

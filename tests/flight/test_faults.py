@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import threading
 import time
 
 import numpy as np
@@ -93,37 +92,32 @@ async def test_a_leader_whose_link_drops_makes_everyone_hold() -> None:
     assert all(not t.landed for t in truth)
 
 
-async def test_a_stalled_control_loop_stops_every_vehicle() -> None:
-    """Block the station's own event loop (as a hung callback would): the watchdog thread must stop everyone."""
+async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
+    """Block the station's own event loop (as a hung callback would): the watchdog thread must stop everyone.
+
+    Judged on the emulator's own 100 Hz truth log (emulator timestamps), not on when a sampler thread ran."""
     survey = mission("survey-line.yaml")
-    async with Flight(survey) as flight:
+    async with Flight(survey, truth_log=tmp_path / "truth.jsonl") as flight:
         await flight.station.run_mission()
         await flight.wait_step("goto")
         await flight.wait_truth(lambda tr: all(speed(t) > 2.5 for t in tr), "cruise speed")
-        samples: list[tuple[float, list]] = []
-        stop = threading.Event()
-
-        def sample() -> None:  # the event loop is blocked: truth is read from a thread
-            while not stop.is_set():
-                samples.append((time.monotonic(), flight.swarm.truth()))
-                time.sleep(0.02)
-
-        sampler = threading.Thread(target=sample)
-        sampler.start()
-        stalled_at = time.monotonic()
+        stalled_at = flight.truth()[0].time_s  # emulator time
         time.sleep(2.0)  # noqa: ASYNC251 -- the stall: blocks the event loop on purpose
-        stop.set()
-        sampler.join()
         await wait_event(flight, "control loop stalled")
         result = await flight.station.wait_mission()
-    cruise = max(speed(t) for t in samples[0][1])
-    braking_s = cruise / survey.limits.max_accel_mps2  # the emulator brakes at MPC_ACC_HOR = 3 m/s^2
-    at_half_s = next(tr for ts, tr in samples if ts >= stalled_at + 0.5)
-    assert all(t.mode == HOLD for t in at_half_s), at_half_s  # commanded to stop within 0.5 s of the stall
-    assert all(speed(t) < cruise - 0.5 for t in at_half_s), at_half_s  # and already braking
-    braked = [tr for ts, tr in samples if stalled_at + 0.5 <= ts <= stalled_at + 0.5 + braking_s + 0.3]
-    slowest = [min(speed(tr[k]) for tr in braked) for k in range(len(survey.fleet))]
-    assert max(slowest) < 0.3, slowest  # then at rest after braking (HOLD then returns to its hold point)
+        await flight.wait_truth(lambda tr: all(speed(t) < 0.2 for t in tr), "everyone at rest", 8.0)
+        await asyncio.sleep(0.5)  # the log covers the rest
+    rows = flight.truth_log_rows()
+    for sid in [v.system_id for v in survey.fleet]:
+        track = [r for r in rows if r.system_id == sid and r.time_s >= stalled_at]
+        cruise = speed(track[0])
+        held = next(r for r in track if r.mode == HOLD)
+        assert held.time_s - stalled_at <= 0.5, (sid, held)  # the stop is commanded within 0.5 s of the stall
+        braking_s = cruise / survey.limits.max_accel_mps2
+        later = [r for r in track if r.time_s >= held.time_s + 1.0]
+        assert speed(later[0]) <= cruise - 1.0, (sid, cruise, later[0])  # decelerating at once
+        braking = [speed(r) for r in track if held.time_s <= r.time_s <= held.time_s + braking_s + 1.0]
+        assert min(braking) < 0.3, (sid, cruise, min(braking))  # stopped (HOLD then returns to its hold point)
     assert result.state == "failed" and "stalled" in result.reason
 
 

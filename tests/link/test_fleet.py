@@ -239,3 +239,26 @@ async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm
             await fleet.wait_until(lambda t: t.connected, 13, 5, "vehicle 13 back")
         finally:
             swarm.inject(13, "link_up")
+
+
+async def test_takeoff_altitude_survives_a_lossy_radio_and_is_read_back() -> None:
+    """35 % of the packets lost both ways: the MIS_TAKEOFF_ALT exchange is retried and verified, never "refused"."""
+    gcs, vehicles = free_port_blocks(1)
+    with Swarm(count=1, gcs_base_port=gcs, vehicle_base_port=vehicles, seed=7) as lossy:
+        events: list[Event] = []
+        async with FleetLink(specs_of(lossy), on_event=events.append) as fleet:
+            await fleet.connect(timeout_s=10, require_healthy=True)
+            await fleet.arm(1)
+            lossy.inject(1, "packet_loss", up_pct=35, down_pct=35)
+            for _ in range(4):
+                try:
+                    await fleet.takeoff(1, 4.0)  # not PX4's default 2.5 m: reaching 4 m proves the value landed
+                    break
+                except CommandRefused as exc:  # only a lost NAV_TAKEOFF may time out (the station retries it)
+                    assert "TIMEOUT" in exc.reason, exc
+            top = await truth_until(
+                lossy, 1, lambda t: t.mode == "AUTO.LOITER" and t.altitude_m > 3.5, 40, "at 4 m"
+            )
+            assert top.altitude_m == pytest.approx(4.0, abs=0.3)
+    ours = [e.text for e in events if e.text.startswith("vehicle 1: MIS_TAKEOFF_ALT")]
+    assert all("4 m confirmed after" in text for text in ours), ours  # the tries are named when > 1
