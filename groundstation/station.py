@@ -87,7 +87,8 @@ class Station:
         self._formation_active = False
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
-        self._stall_pending: float | None = None  # clock() of a watchdog stop not yet reported by the loop
+        # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
+        self._stall_pending: tuple[float, float] | None = None
         self._runner = MissionRunner(self, mission)
         self._telemetry: dict[int, VehicleTelemetry] = {}
         self._last_tick_s: float | None = None
@@ -566,13 +567,20 @@ class Station:
 
     def _on_stall(self) -> None:
         """Watchdog thread: the loop stopped ticking. Zero velocity and HOLD from this thread; reported later."""
-        self._stall_pending = self._clock()
+        fired_s = self._clock()
+        last_tick_s = self._loop.last_tick_end_s
+        self._stall_pending = (fired_s if last_tick_s is None else last_tick_s, fired_s)
         self.link.halt_from_thread(sorted(self._streaming))
 
     def _report_stall(self, now: float) -> None:
-        since = self._stall_pending or now
+        """The stall as it was: from the end of the last tick before it to this tick (not from the watchdog)."""
+        assert self._stall_pending is not None
+        since, fired_s = self._stall_pending
         self._stall_pending = None
-        text = f"control loop stalled {now - since:.2f} s: all vehicles were commanded to hold"
+        text = (
+            f"control loop stalled {now - since:.2f} s: all vehicles were commanded to hold "
+            f"{fired_s - since:.2f} s into the stall"
+        )
         if self._formation_active:
             self._formation_off(text)
             self._spawn(self._runner.cancel(text, state="failed"), "stop mission")

@@ -103,7 +103,7 @@ async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
         await flight.wait_truth(lambda tr: all(speed(t) > 2.5 for t in tr), "cruise speed")
         stalled_at = flight.truth()[0].time_s  # emulator time
         time.sleep(2.0)  # noqa: ASYNC251 -- the stall: blocks the event loop on purpose
-        await wait_event(flight, "control loop stalled")
+        report = await wait_event(flight, "control loop stalled")
         result = await flight.station.wait_mission()
         await flight.wait_truth(lambda tr: all(speed(t) < 0.2 for t in tr), "everyone at rest", 8.0)
         await asyncio.sleep(0.5)  # the log covers the rest
@@ -119,6 +119,8 @@ async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
         braking = [speed(r) for r in track if held.time_s <= r.time_s <= held.time_s + braking_s + 1.0]
         assert min(braking) < 0.3, (sid, cruise, min(braking))  # stopped (HOLD then returns to its hold point)
     assert result.state == "failed" and "stalled" in result.reason
+    stalled_s = float(report.split("stalled ")[1].split(" s")[0])
+    assert 1.9 <= stalled_s <= 2.5, report  # the real stall (2 s), not the time since the watchdog fired
 
 
 async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
