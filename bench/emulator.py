@@ -5,9 +5,15 @@ For each swarm size: start `python -m sim_stub --rates px4` and a pymavlink load
 20 Hz per vehicle, counts the telemetry that comes back). After a warm-up, measure for a few seconds:
 tick lateness (p50/p99), tick rate, setpoints delivered, GLOBAL_POSITION_INT rate at the client, memory.
 "Real time" = lateness p99 < 10 ms, tick rate >= 97 % of the physics rate, >= 95 % of setpoints delivered and
->= 90 % of the 50 Hz position stream received.
+>= 90 % of the 50 Hz position stream received. `--response` picks the vehicles' velocity response (the emulator's
+default, px4 or fast; passed to the child as SIM_STUB_RESPONSE); px4 also turns on the estimate errors.
 
-    python bench/emulator.py [--sizes 16,32,64,96] [--seconds 8] [--json]
+    python bench/emulator.py [--sizes 16,32,64,96] [--seconds 8] [--response px4|fast] [--json]
+    python bench/emulator.py --tick-cost [--sizes 64,128,192] [--response px4|fast]
+
+`--tick-cost` measures only the engine's tick (physics, vehicle logic, telemetry encoding; no sockets, no load
+generator) in this process on an injected clock, every vehicle flying offboard: steadier than the real-time figures
+on a shared machine.
 """
 
 from __future__ import annotations
@@ -151,18 +157,63 @@ def measure(count: int, warmup_s: float, seconds: float) -> dict:
     return result
 
 
+def tick_cost(count: int, response: str | None, ticks: int = 200, repeats: int = 5) -> dict:
+    """Milliseconds per engine tick (best and median of `repeats` runs of `ticks` ticks), all vehicles in OFFBOARD."""
+    from sim_stub import SwarmConfig, SwarmEngine
+
+    config = SwarmConfig(count=count, seed=1) if response is None else SwarmConfig(count=count, seed=1,
+                                                                                  response=response)
+    engine = SwarmEngine(config)
+    t, dt = engine.now_s(), 1.0 / PHYSICS_HZ
+    engine.tick(t, dt)
+
+    def setpoints(now: float) -> None:
+        for v in engine.vehicles:
+            v.handle(mavlink.MAVLink_set_position_target_local_ned_message(
+                0, v.system_id, 1, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_MASK, 0, 0, 0, 1.0, 0.0, -0.5, 0, 0, 0,
+                0.0, 0.0), now)
+
+    for v in engine.vehicles:
+        v.handle(mavlink.MAVLink_command_long_message(v.system_id, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0), t)
+    setpoints(t)
+    for v in engine.vehicles:
+        v.handle(mavlink.MAVLink_command_long_message(v.system_id, 1, 176, 0, 129, 6, 0, 0, 0, 0, 0), t)
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for i in range(ticks):
+            t += dt
+            if i % int(PHYSICS_HZ / SETPOINT_HZ) == 0:
+                setpoints(t)
+            engine.tick(t, dt)
+        runs.append((time.perf_counter() - start) / ticks * 1000)
+    runs.sort()
+    return {"vehicles": count, "offboard": sum(v.mode == "OFFBOARD" for v in engine.vehicles),
+            "tick_ms_best": round(runs[0], 3), "tick_ms_median": round(runs[len(runs) // 2], 3),
+            "cpu_pct_at_physics_rate": round(runs[0] * PHYSICS_HZ / 10, 1)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="16,32,48,64,80,96,128,160,192", help="swarm sizes to try, ascending")
     parser.add_argument("--seconds", type=float, default=8.0, help="measuring window per size")
     parser.add_argument("--warmup", type=float, default=3.0)
+    parser.add_argument("--response", choices=["px4", "fast"], help="velocity response (default: the emulator's)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--tick-cost", action="store_true", help="only the in-process tick cost (see above)")
     parser.add_argument("--loadgen", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.tick_cost:
+        response = args.response or os.environ.get("SIM_STUB_RESPONSE")
+        for size in (int(s) for s in args.sizes.split(",")):
+            print(json.dumps({"response": response or "default", **tick_cost(size, response)}), flush=True)
+        return
     if args.loadgen:
         gcs, veh, count, warmup, seconds = args.loadgen.split(",")
         print(json.dumps(load_generator(int(gcs), int(veh), int(count), float(warmup), float(seconds))))
         return
+    if args.response:
+        os.environ["SIM_STUB_RESPONSE"] = args.response  # inherited by the emulator process
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
         rows.append(measure(size, args.warmup, args.seconds))
@@ -177,11 +228,13 @@ def main() -> None:
                    if len(rows) > 1 else baseline["rss_mb"] / baseline["vehicles"])
     summary = {"max_real_time_vehicles": best["vehicles"] if best else 0, "memory_per_vehicle_mb": round(per_vehicle, 3),
                "cpu_count": os.cpu_count(), "load_average_1min": round(os.getloadavg()[0], 2),
-               "setpoint_hz": SETPOINT_HZ, "physics_hz": PHYSICS_HZ, "runs": rows}
+               "setpoint_hz": SETPOINT_HZ, "physics_hz": PHYSICS_HZ,
+               "response": os.environ.get("SIM_STUB_RESPONSE", "default"), "runs": rows}
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"max vehicles in real time: {summary['max_real_time_vehicles']} (target 64); "
+        print(f"response {summary['response']}: max vehicles in real time: {summary['max_real_time_vehicles']} "
+              f"(target 64); "
               f"memory per vehicle: {summary['memory_per_vehicle_mb']} MB; "
               f"machine load average {summary['load_average_1min']} on {summary['cpu_count']} cores")
 

@@ -56,15 +56,40 @@ def check(mission: Path) -> None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Directory for states.csv and the PNG plots [default: out/<mission name>].")
 @click.option("--no-rotation", is_flag=True, help="Switch the rotational force off (zeta1 = 0) for comparison.")
-def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bool) -> None:
-    """Fly a mission offline with the pure control core; write states.csv and plots, print the metrics."""
+@click.option("--vehicles", type=click.Choice(["px4", "fast"]), default=None,
+              help="Fly the real station in lockstep with the emulator's vehicles (velocity response px4 or fast), "
+                   "in virtual time, judged on the emulator's truth; exit 0 only when every step was done.")
+@click.option("--seed", type=int, default=0, show_default=True, help="With --vehicles: the emulator's seed.")
+@click.option("--packet-loss", type=click.FloatRange(0, 100), default=0.0,
+              help="With --vehicles: packet loss on every link, both ways, percent.")
+@click.option("--latency-ms", type=click.FloatRange(0), default=0.0,
+              help="With --vehicles: latency on every link, both ways, milliseconds.")
+def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bool, vehicles: str | None,
+             seed: int, packet_loss: float, latency_ms: float) -> None:
+    """Fly a mission offline with the pure control core (write states.csv and plots, print the metrics), or with
+    --vehicles the real station against the emulator's vehicles in lockstep (print the truth-judged figures)."""
     from groundstation.mission.loader import load_mission
-    from groundstation.sim.report import format_summary, simulate_to_files
+
+    if vehicles is None:
+        from groundstation.sim.report import format_summary, simulate_to_files
+
+        with user_errors():
+            loaded = load_mission(mission)
+            summary = simulate_to_files(loaded, out_dir or Path("out") / loaded.name, rotation=not no_rotation)
+        click.echo(json.dumps(summary) if as_json else format_summary(summary))
+        return
+    if no_rotation or out_dir is not None:
+        raise click.UsageError("--no-rotation and --out are for the offline simulation (without --vehicles)")
+    from groundstation.sim.lockstep import format_summary as lockstep_summary
+    from groundstation.sim.lockstep import run_lockstep
 
     with user_errors():
         loaded = load_mission(mission)
-        summary = simulate_to_files(loaded, out_dir or Path("out") / loaded.name, rotation=not no_rotation)
-    click.echo(json.dumps(summary) if as_json else format_summary(summary))
+        result = run_lockstep(loaded, seed=seed, response=vehicles, packet_loss_pct=packet_loss,
+                              latency_ms=latency_ms)  # fmt: skip
+    summary = {"mission": loaded.name, "vehicles": vehicles, **result.summary()}
+    click.echo(json.dumps(summary) if as_json else lockstep_summary(summary))
+    sys.exit(0 if result.ok else 1)
 
 
 @main.command()

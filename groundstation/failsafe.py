@@ -8,7 +8,10 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
   everyone holds).
-- two vehicles in formation closer than ``limits.min_separation_m``: the pair stops (holds; with a leader, all).
+- two vehicles in formation closer than ``limits.min_separation_m``, or predicted to come closer by the safety
+  filter even on its braking plan (``core.safety``: the predicted closest approach, braking distance included,
+  when the filter found no command that keeps the guarantee): the pair stops (holds; with a leader, all) before
+  the breach.
 - battery under ``limits.low_battery_pct`` in the air: that vehicle lands (a leader: the others hold).
 """
 
@@ -94,6 +97,27 @@ class FailsafeMonitor:
         actions += self._battery(telemetry)
         actions += self._separation(pos_ned_m, telemetry, streaming, formation_active)
         return actions
+
+    def predicted(self, min_pair_m: float, pair: tuple[int, int] | None, feasible: bool,
+                  streaming: set[int]) -> list[FailsafeAction]:  # fmt: skip
+        """Separation by prediction: ``pair`` (system ids) whose predicted closest approach on the safety
+        filter's braking plan is under the minimum, with no safe command left (``feasible`` False), stops."""
+        if feasible or pair is None or not min_pair_m < self._limits.min_separation_m:
+            return []
+        return list(self._pair_stop(*pair, f"predicted {min_pair_m:.2f} m apart on their braking plan",
+                                    streaming))  # fmt: skip
+
+    def _pair_stop(self, i: int, j: int, why: str, streaming: set[int]) -> Iterable[FailsafeAction]:
+        pair = frozenset((i, j))
+        if pair in self._pairs or i not in streaming or j not in streaming:
+            return
+        self._pairs.add(pair)
+        text = f"vehicles {i} and {j} {why} (< {self._limits.min_separation_m:g} m): the pair stops"
+        if i in self._leaders or j in self._leaders:
+            yield FailsafeAction("hold_all", i, f"{text}; a leader, so all vehicles hold", level="error")
+        else:
+            yield FailsafeAction("hold_vehicle", i, text, level="error")
+            yield FailsafeAction("hold_vehicle", j, text, level="error")
 
     def restrict(
         self, cmd_ned_mps: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, streaming: set[int]
@@ -194,17 +218,5 @@ class FailsafeMonitor:
         )
         close = dist[iu] < self._limits.min_separation_m
         for a, b in zip(iu[0][close], iu[1][close], strict=True):
-            i, j = self._ids[flying[a]], self._ids[flying[b]]
-            pair = frozenset((i, j))
-            if pair in self._pairs:
-                continue
-            if i not in streaming or j not in streaming:
-                continue
-            self._pairs.add(pair)
-            text = (f"vehicles {i} and {j} {dist[a, b]:.2f} m apart (< {self._limits.min_separation_m:g} m): "
-                    "the pair stops")  # fmt: skip
-            if i in self._leaders or j in self._leaders:
-                yield FailsafeAction("hold_all", i, f"{text}; a leader, so all vehicles hold", level="error")
-            else:
-                yield FailsafeAction("hold_vehicle", i, text, level="error")
-                yield FailsafeAction("hold_vehicle", j, text, level="error")
+            yield from self._pair_stop(self._ids[flying[a]], self._ids[flying[b]], f"{dist[a, b]:.2f} m apart",
+                                       streaming)  # fmt: skip

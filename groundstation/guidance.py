@@ -1,12 +1,10 @@
 """Per-tick guidance: mission reference + pure core -> NED velocity setpoints with yaw for the whole fleet.
 
-Horizontal: the core's formation law (followers: stress consensus, leaders: slot tracking; everyone: APF,
-rotational force, separation) gives an acceleration; it is integrated into a **commanded** velocity state
-``v_cmd <- clamp(v_cmd + a dt)`` (eq. 14), and that state (not the measured velocity) is also the velocity the law
-damps. The vehicle's velocity loop tracks ``v_cmd`` with a lag (~0.25 s), and measured velocities arrive late
-(link latency): integrating or damping on the measurement would scale every gain down by dt / lag and put the
-whole loop delay inside the damping term. Positions are measured. Vertical: a P-loop on down toward the mission
-altitude. Yaw: the formation heading.
+Horizontal: the velocity-level formation law (``core.velocity_law``): slot velocity and acceleration
+feed-forward through the inverse of the vehicle model (the mission's ``vehicle:`` section), PI feedback on the
+measured positions (leaders: their slots; followers: the stress-weighted consensus), APF avoidance as velocities,
+speed-limited and rate-limited to the acceleration limit. Its gains are designed once from the vehicle model
+(``design_gains``). Vertical: a P-loop on down toward the mission altitude. Yaw: the formation heading.
 
 Two references: the mission's (mission time advances only while the mission runs), or a manual one built through
 the same generator when the operator starts a formation or switches shape outside a mission.
@@ -19,15 +17,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.core.apf import Obstacles
-from groundstation.core.control import ControlStep, clamp_norm
+from groundstation.core.control import clamp_norm
 from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
+from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
+from groundstation.core.vehicle_model import VehicleModel
+from groundstation.core.velocity_law import VelocityBlend, VelocityGains, VelocityLaw, design_gains
 from groundstation.errors import FormationError
-from groundstation.mission.convert import control_params, obstacles_ne
+from groundstation.mission.convert import control_params, geofence, obstacles_ne
 from groundstation.mission.reference import Reference, ReferenceSample
 from groundstation.mission.schema import FormationStep, HoldStep, Mission
 from groundstation.state import Obstacle
 
+OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
+OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
 MAX_CLIMB_MPS = 1.5
@@ -42,6 +45,9 @@ class GuidanceOutput:
     slots_ne_m: np.ndarray
     slot_error_m: np.ndarray  # horizontal distance to the slot; NaN where the position is unknown
     sample: ReferenceSample
+    safety: SafetyResult | None  # the safety filter's verdict on the vehicles in the formation (None: none flying)
+    safety_rows: np.ndarray  # fleet indices of the safety filter's rows
+    undisturbed: bool  # no vehicle within an obstacle's influence radius and no command changed by the filter
 
 
 class Guidance:
@@ -57,8 +63,13 @@ class Guidance:
         self.in_mission = True
         self.time_s = 0.0
         self._sample = self._reference.at(0.0)
-        self._vel_cmd_ne: np.ndarray | None = None
-        self._control: ControlStep | None = None  # of the formation in force, the obstacles and the params
+        self._vel_cmd_ne: np.ndarray | None = None  # last horizontal command (rate limit)
+        self._blend = VelocityBlend(len(mission.fleet))  # the velocity the law feeds back
+        self._law: VelocityLaw | None = None  # of the formation in force, the obstacles and the params
+        self.vehicle_model = vehicle_model(mission)
+        self.gains = law_gains(mission, self.vehicle_model)
+        self._fence = geofence(mission)
+        self._safety: tuple[bytes, SafetyFilter] | None = None  # (active mask, its filter)
         self._path = tuple(tuple(map(float, p)) for p in self.mission_reference.path_ne_m())
 
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
@@ -67,6 +78,7 @@ class Guidance:
         self.obstacles_core: Obstacles = (
             obstacles_ne(self.mission, origin) if placeable else Obstacles.empty()
         )
+        self._safety = None  # rebuilt with the placed obstacles
         o = self.obstacles_core
         self.obstacles = tuple(
             Obstacle(float(c[0]), float(c[1]), float(rc), float(ri))
@@ -119,13 +131,22 @@ class Guidance:
 
     def begin(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, *, mission: bool) -> None:
         """Formation starts: follow the mission reference from its current time, or hold the formation in force
-        around the fleet's current centroid. The commanded velocity starts from the measured one."""
+        around the fleet's current centroid. The commanded velocity starts from the measured one; the law's
+        integral and feed-forward states start from zero."""
         self._vel_cmd_ne = np.nan_to_num(vel_ned_mps[:, :2])
+        self._safety = None
+        self._blend = VelocityBlend(len(self.mission.fleet))
+        if self._law is not None:
+            self._law.reset()
         if mission:
+            if self.time_s == 0.0 and np.isfinite(pos_ned_m[:, :2]).all():  # assemble from where they are
+                self.mission_reference = Reference.from_mission(self.mission, start_positions_ne_m=pos_ned_m[:, :2])
             self._reference, self._steps, self.in_mission = self.mission_reference, self.mission.steps, True
         else:
             centre = np.nanmean(pos_ned_m[:, :2], axis=0)
-            self._manual(self._sample.shape, None, None, np.nan_to_num(centre), blend=False)
+            known = np.isfinite(pos_ned_m[:, :2]).all()
+            self._manual(self._sample.shape, None, None, np.nan_to_num(centre), blend=False,
+                         positions=pos_ned_m[:, :2] if known else None)  # fmt: skip
         self._sample = self._reference.at(self.time_s)
 
     def set_formation(self, shape: str, spacing_m: float | None, heading_deg: float | None) -> None:
@@ -152,14 +173,25 @@ class Guidance:
             self.mission_reference, self.mission.steps, True, 0.0)  # fmt: skip
 
     def _closest_slots_m(self) -> float:
-        """Smallest distance between two slots of the reference in use, over its whole blend."""
+        """Smallest distance between two slots of the reference in use over its changes (exact), and in force."""
         ref = self._reference
-        slots = ref.sample(np.linspace(0.0, ref.duration_s, 60)).slots_ne_m  # (T, n, 2)
-        d = np.linalg.norm(slots[:, :, None] - slots[:, None], axis=-1)
-        return float(d[:, *np.triu_indices(ref.n, 1)].min())
+        closest = min(a.closest_m for a in ref.assignments)
+        slots = ref.at(ref.duration_s).slots_ne_m
+        d = np.linalg.norm(slots[:, None] - slots[None], axis=-1)
+        return float(min(closest, d[np.triu_indices(ref.n, 1)].min()))
+
+    def starts_at_rest(self, index: int) -> bool:
+        """Mission step ``index`` starts with the formation at rest (the settle gate may hold mission time)."""
+        return self.mission_reference.step_start_speed_mps[index] == 0.0
+
+    def assignment_text(self) -> str:
+        """The slot assignment in force and its stress matrix, for the log."""
+        a = self._reference.assignments[self._sample.formation_index]
+        stress = np.array2string(a.stress, precision=3, suppress_small=True, max_line_width=200)
+        return f"{a.shape}: vehicle -> slot {list(a.slot_of_vehicle)}, stress {stress}"
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
-                *, blend: bool) -> None:  # fmt: skip
+                *, blend: bool, positions: np.ndarray | None = None) -> None:  # fmt: skip
         now = FormationStep(
             shape=self._sample.shape, spacing_m=self.spacing_m or None, heading_deg=self.heading_deg
         )
@@ -169,18 +201,53 @@ class Guidance:
         manual = self.mission.model_copy(
             update={"steps": steps, "start_center_ne_m": tuple(map(float, centre))}
         )
-        self._reference = Reference.from_mission(manual)  # FormationError if the fleet cannot fly the shape
+        # the slots in force keep their vehicles (blend); a new formation is assigned from where they are
+        start = self._sample.slots_ne_m if blend or positions is None else positions
+        self._reference = Reference.from_mission(manual, start_positions_ne_m=start)  # FormationError: cannot fly
         self._steps = manual.steps
         self.in_mission, self.time_s = False, 0.0
 
-    def _control_step(self, sample: ReferenceSample) -> ControlStep:
-        """The prepared control step of ``sample``'s formation with the placed obstacles and the params,
-        rebuilt only when the formation in force or the obstacles change."""
-        control = self._control
+    def _velocity_law(self, sample: ReferenceSample) -> VelocityLaw:
+        """The law of ``sample``'s formation with the placed obstacles, rebuilt (keeping its integral and
+        feed-forward states) only when the formation in force or the obstacles change."""
+        law = self._law
         formation, obstacles = sample.formation, self.obstacles_core
-        if control is None or control.formation is not formation or control.obstacles is not obstacles:
-            control = self._control = ControlStep(formation, obstacles, self.params)
-        return control
+        if law is None or law.formation is not formation or law.obstacles is not obstacles:
+            new = VelocityLaw(formation, obstacles, self.params, self.gains)
+            if law is not None:
+                new.carry_from(law)
+            law = self._law = new
+        return law
+
+    def _safety_filter(self, active: np.ndarray) -> SafetyFilter:
+        """The filter over the vehicles in the formation (rebuilt when that set changes: its observer starts
+        from their measured states)."""
+        key = active.tobytes()
+        if self._safety is None or self._safety[0] != key:
+            lim = self.mission.limits
+            f = SafetyFilter(int(active.sum()), self.vehicle_model, 1.0 / self.mission.rate_hz,
+                             min_separation_m=lim.min_separation_m, obstacles=self.obstacles_core,
+                             fence=self._fence, design_speed_mps=lim.max_speed_mps,
+                             margin_m=lim.estimate_margin_m)  # fmt: skip
+            self._safety = (key, f)
+        return self._safety[1]
+
+    def _filtered(self, cmd_ne: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray,
+                  active: np.ndarray, age_s: np.ndarray | None) -> tuple[np.ndarray, SafetyResult | None]:  # fmt: skip
+        """The safety filter over the active vehicles; every other vehicle in the air (held, dropped, landing,
+        lost: its last position, carried by its velocity, with an uncertainty growing with its age) is a body
+        they avoid."""
+        if not active.any():
+            return cmd_ne, None
+        airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
+        ages = np.zeros(len(active)) if age_s is None else np.nan_to_num(age_s, nan=10.0, posinf=10.0)
+        others = MovingBodies(pos_ned_m[airborne, :2], vel_ned_mps[airborne, :2],
+                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * ages[airborne])  # fmt: skip
+        result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
+                                             others if airborne.any() else None)  # fmt: skip
+        out = cmd_ne.copy()
+        out[active] = result.u_ne_mps
+        return out, result
 
     # -- one tick ------------------------------------------------------------------------------------------
 
@@ -192,30 +259,64 @@ class Guidance:
         active: np.ndarray,
         *,
         advance: bool,
+        age_s: np.ndarray | None = None,
     ) -> GuidanceOutput:
         """Commands for every vehicle. ``pos_ned_m``/``vel_ned_mps`` (N, 3) with NaN rows where unknown;
-        ``active`` (N,) bool: vehicles flying in the formation (the others are represented by their slots)."""
+        ``active`` (N,) bool: vehicles flying in the formation (the others are represented by their slots in
+        the formation law, and are bodies to avoid for the safety filter); ``age_s`` (N,) telemetry ages."""
         if advance or not self.in_mission:
             self.time_s += dt_s
         s = self._sample = self._reference.at(self.time_s)
-        slot_vel = s.slots_vel_ne_mps if advance or not self.in_mission else np.zeros_like(s.slots_vel_ne_mps)
+        moving = advance or not self.in_mission
+        slot_vel = s.slots_vel_ne_mps if moving else np.zeros_like(s.slots_vel_ne_mps)
+        slot_acc = s.slots_acc_ne_mps2 if moving else np.zeros_like(slot_vel)
         known = active & np.isfinite(np.concatenate((pos_ned_m, vel_ned_mps), axis=1)).all(axis=1)
         known_col = known[:, None]
         pos_ne = np.where(known_col, pos_ned_m[:, :2], s.slots_ne_m)
-        if self._vel_cmd_ne is None:
-            self._vel_cmd_ne = np.where(known_col, vel_ned_mps[:, :2], slot_vel)
-        vel_ne = np.where(known_col, self._vel_cmd_ne, slot_vel)  # the velocity state: see module doc
-        control = self._control_step(s)
-        accel = control(pos_ne, vel_ne, s.slots_ne_m, slot_vel)
-        cmd_ne = self._vel_cmd_ne = control.velocity_command(vel_ne, accel, dt_s)
+        vel_ne = np.where(known_col, self._blend.update(pos_ned_m[:, :2], vel_ned_mps[:, :2], dt_s), np.nan)
+        cmd_ne = self._velocity_law(s).step(pos_ne, vel_ne, s.slots_ne_m, slot_vel, slot_acc, dt_s)
+        if self._vel_cmd_ne is not None:  # commands change at most at the acceleration limit
+            cmd_ne = self._vel_cmd_ne + clamp_norm(cmd_ne - self._vel_cmd_ne, self.vehicle_model.max_accel_mps2 * dt_s)
+        cmd_ne = np.where(known_col, cmd_ne, 0.0)
+        self._vel_cmd_ne = cmd_ne
+        rows = active & known
+        cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s)
         down_m = pos_ned_m[:, 2]
         alt_err_m = -self.mission.altitude_m - down_m
         vel = np.empty((len(down_m), 3))
-        vel[:, :2] = clamp_norm(cmd_ne, self.params.v_max_mps)
+        vel[:, :2] = cmd_ne
         # down-velocity toward the mission altitude; none where the altitude is unknown
         climb = np.minimum(np.maximum(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS), MAX_CLIMB_MPS)
         vel[:, 2] = np.where(np.isnan(down_m), 0.0, climb)
         offset = pos_ned_m[:, :2] - s.slots_ne_m
         err = np.sqrt(np.einsum("nk,nk->n", offset, offset))
         yaw = np.full(len(vel), self.heading_deg)
-        return GuidanceOutput(vel, yaw, s.slots_ne_m, err, s)
+        near = False
+        o = self.obstacles_core
+        if len(o):
+            for points in (pos_ne, s.slots_ne_m):  # a vehicle, or a slot it is pulled to, in an influence band
+                gap = np.linalg.norm(points[:, None] - o.centers_ne_m[None], axis=-1) - o.influence_radius_m
+                near = near or bool((gap[rows] < 0).any())
+        undisturbed = not near and (safety is None or not safety.modified.any())
+        return GuidanceOutput(vel, yaw, s.slots_ne_m, err, s, safety, np.flatnonzero(rows), undisturbed)
+
+
+def vehicle_model(mission: Mission) -> VehicleModel:
+    """The station's model of the vehicles' velocity response, from the mission's ``vehicle:`` section (the
+    model's latency is the round trip: command up, telemetry down)."""
+    v = mission.vehicle
+    return VehicleModel(vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc,
+                        drag_per_s=v.drag_per_s, attitude_lag_s=v.attitude_lag_s, dead_time_s=v.dead_time_s,
+                        max_accel_mps2=v.max_accel_mps2, latency_s=2 * v.latency_s)  # fmt: skip
+
+
+def law_gains(mission: Mission, model: VehicleModel) -> VelocityGains:
+    """The live law's gains for this model (whose response includes the dead time and the link round trip; the
+    loop adds half a tick); the feed-forward previews the dead time and the uplink latency."""
+    v = mission.vehicle
+    return design_gains(
+        model.frequency_response,
+        vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc, drag_per_s=v.drag_per_s,
+        preview_s=v.dead_time_s + v.latency_s, loop_delay_s=0.5 / mission.rate_hz, telemetry_delay_s=v.latency_s,
+        phase_margin_deg=v.phase_margin_deg,
+    )  # fmt: skip

@@ -113,6 +113,7 @@ class MissionRunner:
 
     async def _run(self) -> None:
         station = self._station
+        settle_first = False  # the first reference step (the assembly) starts at once
         try:
             for index, step in enumerate(self._mission.steps):
                 while self.state == "paused":
@@ -124,6 +125,9 @@ class MissionRunner:
                     await station.mission_land(rtl=isinstance(step, RtlStep), timeout_s=LANDED_TIMEOUT_S)
                 else:
                     await station.ensure_formation()
+                    if settle_first and step.kind in ("goto", "formation"):  # from a converged formation
+                        await station.wait_settled(index, lambda: self.state)
+                    settle_first = True
                     self._in_reference = True
                     await station.wait_reference_step(index, lambda: self.state)
                     self._in_reference = False

@@ -31,6 +31,9 @@ class TickFrame:
     heading_deg: float
     formation_active: bool
     min_separation_m: float | None
+    response_lag_s: np.ndarray | None = None  # (N,) estimated velocity-response lag, NaN unknown
+    formation_settled: bool = False  # mission running, settled after its last change, nothing being avoided
+    reference_speed_mps: float = 0.0  # speed of the formation centre's reference
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,8 @@ def build_snapshot(frame: TickFrame, scene: Scene) -> StationSnapshot:
         geofence_radius_m=scene.fence_radius_m,
         min_separation_m=frame.min_separation_m,
         formation_error_m=None if frame.slot_error_m is None else max_finite(frame.slot_error_m),
+        formation_settled=frame.formation_settled,
+        reference_speed_mps=frame.reference_speed_mps,
     )
 
 
@@ -78,6 +83,7 @@ def _vehicle(frame: TickFrame, scene: Scene, k: int, sid: int) -> VehicleSnapsho
         return VehicleSnapshot(system_id=sid, role=role, slot=k)
     pos = None if t.pos_ned_m is None else tuple(float(x) for x in t.pos_ned_m)
     err = frame.slot_error_m[k] if frame.slot_error_m is not None else np.nan
+    lag = frame.response_lag_s[k] if frame.response_lag_s is not None else np.nan
     return VehicleSnapshot(
         system_id=sid, role=role, slot=k, link=frame.links[k], link_age_s=t.link_age_s(frame.time_s),
         flight_mode=t.flight_mode, armed=t.armed, landed_state=t.landed_state, in_air=t.in_air,
@@ -86,5 +92,5 @@ def _vehicle(frame: TickFrame, scene: Scene, k: int, sid: int) -> VehicleSnapsho
         vel_ned_mps=None if t.vel_ned_mps is None else tuple(float(x) for x in t.vel_ned_mps),
         yaw_deg=t.yaw_deg, altitude_m=None if pos is None else -pos[2],
         slot_error_m=float(err) if np.isfinite(err) else None, setpoint_age_s=frame.setpoint_age_s[k],
-        last_status_text=t.last_status_text,
+        last_status_text=t.last_status_text, response_lag_s=float(lag) if np.isfinite(lag) else None,
     )  # fmt: skip

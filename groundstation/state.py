@@ -49,6 +49,7 @@ class VehicleSnapshot:
     altitude_m: float | None = None  # above the shared origin (= -down)
     slot_error_m: float | None = None  # horizontal distance to its formation slot, when flying in formation
     setpoint_age_s: float | None = None  # time since the loop last sent this vehicle a setpoint
+    response_lag_s: float | None = None  # estimated first-order lag of its velocity response (None: too little data)
     last_status_text: str = ""
 
 
@@ -118,6 +119,8 @@ class StationSnapshot:
     geofence_radius_m: float | None = None  # circle around the origin, when the fence is a circle
     min_separation_m: float | None = None  # smallest horizontal distance between two vehicles now
     formation_error_m: float | None = None  # max slot error over the fleet
+    formation_settled: bool = False  # a mission runs, its formation settled after the last change, nothing avoided
+    reference_speed_mps: float = 0.0  # speed of the formation centre's reference, m/s
     mission_step: str = ""  # human text of the current mission step, "" when no mission runs
     mission_state: str = "idle"  # "idle", "running", "paused", "done", "aborted", "failed"
     loop: LoopStatistics = field(default_factory=LoopStatistics)

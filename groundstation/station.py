@@ -30,6 +30,7 @@ from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetr
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.convert import geodetic_origin
 from groundstation.mission.schema import Mission
+from groundstation.response_monitor import ResponseMonitor
 from groundstation.runner import RUNNING, MissionRunner
 from groundstation.snapshots import Scene, TickFrame, build_snapshot, max_finite
 from groundstation.state import (
@@ -63,8 +64,11 @@ class Station:
         clock: Callable[[], float] = time.monotonic,
         log_path: Path | None = None,
         on_event: Callable[[Event], None] | None = None,
+        link_factory: Callable[..., FleetLink] | None = None,  # FleetLink's signature; None = FleetLink
+        watchdog: bool = True,  # False: no watchdog thread (lockstep, where the loop's clock is virtual)
     ) -> None:
         self.mission = mission
+        self._link_factory, self._watchdog_thread = link_factory or FleetLink, watchdog
         self._clock = clock
         self._log_path = log_path
         self._on_event = on_event
@@ -90,6 +94,8 @@ class Station:
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
         self._stall_pending: tuple[float, float] | None = None
         self._runner = MissionRunner(self, mission)
+        self._assignment_logged = ""
+        self._response = ResponseMonitor(self._ids, self._guidance.vehicle_model, self._loop.period_s)
         self._telemetry: dict[int, VehicleTelemetry] = {}
         self._last_tick_s: float | None = None
         self._max_formation_error_m: float | None = None
@@ -103,7 +109,7 @@ class Station:
     # -- lifecycle -----------------------------------------------------------------------------------------
 
     async def __aenter__(self) -> Self:
-        self._link = FleetLink(
+        self._link = self._link_factory(
             self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record
         )
         await self._link.__aenter__()
@@ -118,7 +124,8 @@ class Station:
                 min_separation_m=self.mission.limits.min_separation_m,
             )
         self._spawn(self._loop.run(), "control loop")
-        self._watchdog.start()
+        if self._watchdog_thread:
+            self._watchdog.start()
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -175,6 +182,15 @@ class Station:
             self._snapshot, self._snapshot_of = build_snapshot(frame, self._scene()), frame
         return replace(self._snapshot, events=tuple(self._events), loop=self._loop.statistics(),
                        mission_step=self._runner.step_text, mission_state=self._runner.state)  # fmt: skip
+
+    @property
+    def formation_judgement(self) -> tuple[bool, float]:
+        """(settled, reference speed m/s) of the last tick: cheap, for recorders judging the formation error."""
+        return self._frame.formation_settled, self._frame.reference_speed_mps
+
+    def slot_errors_m(self) -> np.ndarray | None:
+        """(N,) the last tick's slot errors as the station believes them (its estimates), None out of formation."""
+        return self._frame.slot_error_m
 
     def _scene(self) -> Scene:
         g, f = self._guidance, self._failsafe
@@ -476,8 +492,15 @@ class Station:
         out = None
         if self._formation_active:
             active = np.array([i in self._streaming for i in self._ids])
-            out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing)
+            ages = np.array([t.link_age_s(now) if (t := self._telemetry.get(i)) else np.inf for i in self._ids])
+            out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
             cmd = out.vel_ned_mps.copy()
+            if out.safety is not None:
+                pair = out.safety.closest_pair
+                ids = None if pair is None else tuple(self._ids[out.safety_rows[k]] for k in pair)
+                actions += self._failsafe.predicted(
+                    out.safety.min_pair_distance_m, ids,
+                    out.safety.feasible, self._streaming)  # fmt: skip
             actions += self._failsafe.restrict(cmd, pos, vel, self._streaming)
             # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last one on its own)
             for action in actions:
@@ -491,6 +514,12 @@ class Station:
                         sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k])
                     )
             self._track_formation_error(out.slot_error_m, active)
+            assignment = self._guidance.assignment_text()
+            if assignment != self._assignment_logged:  # which vehicle flies which slot, and the stress used
+                self._assignment_logged = assignment
+                self._emit("formation", f"assignment {assignment}")
+            for sid, text in self._response.update(vel[:, :2], cmd[:, :2], active):
+                self._emit("formation", text, system_id=sid, level="warning")
         for action in actions:
             self._apply_failsafe(action)
         self._frame = frame = self._tick_frame(now, out)
@@ -507,6 +536,7 @@ class Station:
                 min_separation_m=frame.min_separation_m,
                 formation_error_m=None if out is None else max_finite(out.slot_error_m),
                 lateness_s=tick.lateness_s,
+                response_lag_s=frame.response_lag_s,
             )
 
     def _tick_frame(self, now: float, out: GuidanceOutput | None) -> TickFrame:
@@ -525,6 +555,9 @@ class Station:
             heading_deg=g.heading_deg,
             formation_active=self._formation_active,
             min_separation_m=self._failsafe.min_separation_now_m,
+            response_lag_s=self._response.estimate().lag_s,
+            formation_settled=out is not None and out.undisturbed and self._runner.advancing and g.settled(),
+            reference_speed_mps=0.0 if out is None else float(np.hypot(*out.sample.center_vel_ne_mps)),
         )
 
     def _track_formation_error(self, slot_error_m: np.ndarray, active: np.ndarray) -> None:
@@ -617,6 +650,42 @@ class Station:
             if reason is not None:
                 raise CommandRefused(reason, command="formation_start")
             await self._start_formation(mission=True)
+
+    async def wait_settled(self, index: int, state: Callable[[], str]) -> None:
+        """Until every streaming vehicle is within ``limits.settle_error_m`` of its slot (truth of the last tick),
+        or ``limits.settle_timeout_s`` has passed (an event says the next step starts anyway). Mission time is
+        frozen meanwhile (the caller is between reference steps); a pause restarts the timeout. A step that
+        starts in motion (chained gotos) is not held."""
+        if not self._guidance.starts_at_rest(index):
+            return
+        limits = self.mission.limits
+        started_s = self._clock()
+        deadline_s = started_s + limits.settle_timeout_s
+        while True:
+            error_m = self._settle_error_m()
+            if error_m is not None and error_m <= limits.settle_error_m:
+                waited_s = self._clock() - started_s
+                if waited_s >= 1.0:
+                    self._emit("mission", f"formation settled ({error_m:.2f} m) after {waited_s:.1f} s")
+                return
+            if not self._formation_active and state() in RUNNING:
+                raise GroundStationError(self._formation_off_reason)
+            if state() == "paused":
+                deadline_s = self._clock() + limits.settle_timeout_s
+            elif self._clock() >= deadline_s:
+                shown = "unknown" if error_m is None else f"{error_m:.2f} m"
+                self._emit("mission", f"formation not settled within {limits.settle_timeout_s:g} s (error "
+                           f"{shown} > {limits.settle_error_m:g} m): the next step starts anyway", level="warning")  # fmt: skip
+                return
+            await asyncio.sleep(self._loop.period_s)
+
+    def _settle_error_m(self) -> float | None:
+        """Largest slot error of the vehicles flying in the formation at the last tick (None: none known)."""
+        errors = self._frame.slot_error_m
+        if errors is None:
+            return None
+        active = np.array([i in self._streaming for i in self._ids])
+        return max_finite(errors[active]) if active.any() else None
 
     async def wait_reference_step(self, index: int, state: Callable[[], str]) -> None:
         """Until mission time passes the end of step ``index`` (mission time runs only while not paused)."""

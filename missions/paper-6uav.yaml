@@ -5,20 +5,28 @@
 # the paper's numbers with the two coordinates swapped accordingly.
 #
 # Choices where the paper is silent:
-# - Leader path: straight north along east = 230 m, which keeps the leaders > 300 m from every obstacle while the
-#   outer followers (4 on the left, 6 on the right of the triangle's base) pass through the influence bands
-#   (Table 3 radii, collision radius r_i = 200 m from Table 4); then the line at t = 176 s, and from t = 230 s a
-#   180-degree left turn (arc radius 2400 m, the line facing its path, vehicle 6 on the inside and vehicle 4 on the
-#   outside), then straight south to the target.
+# - Leader path: north from east = 175 m with a gentle slalom (arcs of radius 2000 m) to east = 225 m past obstacle
+#   2 and back to 175 m past obstacle 3, which keeps the leaders > 300 m from every obstacle while the outer
+#   followers (4 on the left, 6 on the right of the triangle's base) pass through the influence bands (Table 3
+#   radii, collision radius r_i = 200 m from Table 4), each with room to give way without squeezing its neighbour
+#   (the base is 500 m wide, the gap between the collision circles of obstacles 2 and 3 is 500 m: on a straight
+#   path the APF pushes vehicle 4 or 6 below 200 m from vehicle 5). Then the line from t = 178 s (the reference
+#   starts from rest, so 2.25 s later than the paper's 176 s) and from t = 232 s a 180-degree right turn (arc
+#   radius 2400 m, the line facing its path, vehicle 6 on the inside and vehicle 4 on the outside, as in the
+#   paper's Figure 9 description), then straight south to the target (7550, 4975).
+# - The line keeps the triangle's left-right order (vehicles 4, 2, 1, 5, 3, 6 from left to right; distances from
+#   vehicle 1: 250, 500, 500, 250, 1000 m): the triangle-to-line blend keeps every two slots >= 216.5 m apart.
 # - dt = 0.01 s, mass 1 kg (the control is an acceleration), a_max 30 m/s^2, vehicle-vehicle safety net from 50 m.
-# - The simulation stops when the formation centre reaches the target (settle_s: 0): with the paper's follower
-#   minimum speed of 8 m/s, followers cannot hover once the leaders stop.
+# - The simulation stops when the formation centre passes the target at 45 m/s (duration_s): with the paper's
+#   follower minimum speed of 8 m/s, followers cannot hover once the leaders stop. The last leg goes on 101.25 m
+#   beyond the target, the distance the reference needs to brake from 45 m/s (0.75 v^2 / a with a = 15 m/s^2,
+#   half of max_accel_mps2), so the centre is still at full speed there.
 name: paper-6uav
 description: "Zhang et al. 2024, Section 6.1.1: six UAVs, triangle -> line -> 180-degree turn, three obstacles"
 altitude_m: 10
 spacing_m: 250
 rate_hz: 20
-start_center_ne_m: [-700, 230]        # about the middle of the Table 2 starts: formed by t = 60 s
+start_center_ne_m: [-700, 175]        # about the middle of the Table 2 starts: formed by t = 60 s
 fleet:
   - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
   - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
@@ -42,7 +50,7 @@ obstacles:                                                  # Table 3, (x, y) ->
 simulation:
   dt_s: 0.01
   mass_kg: 1.0
-  settle_s: 0
+  duration_s: 446.52        # the centre passes the target (7550, 4975) at 45 m/s
   target_tolerance_m: 10
   initial_positions_ne_m:                                   # Table 2, (x, y) -> (north_m, east_m) = (y, x)
     - [0, 200]
@@ -54,11 +62,14 @@ simulation:
 steps:
   - takeoff
   - formation: triangle
-  - goto: {waypoints_ne_m: [[7220, 230]], speed_mps: 45}          # 7920 m at 45 m/s: ends at t = 176 s
+  - goto:                                                          # 7920 m from rest at 45 m/s: ends at t = 178 s
+      waypoints_ne_m: [[2300, 175], [3300, 225], [3900, 225], [4900, 175], [7220, 175]]
+      speed_mps: 45
+      corner_radius_m: 2000
   - formation: {shape: line, transition_s: 20, wait: false}
-  - goto: {waypoints_ne_m: [[9650, 230]], speed_mps: 45}          # 2430 m: ends at t = 230 s
-  - goto:                                                          # the 180-degree turn, then to the target
-      waypoints_ne_m: [[12050, 230], [12050, -4570], [7550, -4570]]
+  - goto: {waypoints_ne_m: [[9650, 175]], speed_mps: 45}          # 2430 m without stopping: ends at t = 232 s
+  - goto:                                                          # on without stopping: the turn, the target
+      waypoints_ne_m: [[12050, 175], [12050, 4975], [7448.75, 4975]]
       speed_mps: 45
       corner_radius_m: 2400
       face_path: true

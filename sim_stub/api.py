@@ -174,6 +174,9 @@ def config_to_args(config: SwarmConfig) -> list[str]:
         args += ["--truth-log", config.truth_log, "--truth-log-hz", str(config.truth_log_hz)]
     if config.seed is not None:
         args += ["--seed", str(config.seed)]
+    args += ["--response", config.response_arg()]
+    if config.estimate_errors is not None:
+        args.append("--estimate-errors" if config.estimate_errors else "--no-estimate-errors")
     return args
 
 

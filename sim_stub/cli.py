@@ -12,6 +12,7 @@ import click
 from sim_stub import px4
 from sim_stub.control import serve
 from sim_stub.geo import Geodetic
+from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
 from sim_stub.swarm import FAULTS, FaultSpec, PortInUseError, SwarmConfig, SwarmEngine
 
 
@@ -46,6 +47,24 @@ def _param(value: str) -> tuple[str, float]:
         raise click.BadParameter(f"{name}: expected a number after '='") from None
 
 
+def _response(value: str) -> str | dict[int, str]:
+    """'px4' / 'fast' for every vehicle, or 'SYSID=RESPONSE,...' per vehicle, optionally after one for the others
+    (e.g. 'fast,3=px4')."""
+    spec: dict[int, str] = {}
+    for item in (part.strip() for part in value.split(",")):
+        sysid, _, name = item.rpartition("=")
+        if name not in RESPONSES:
+            raise click.BadParameter(f"expected {'|'.join(RESPONSES)} or SYSID=RESPONSE,... (got {item!r})")
+        try:
+            key = int(sysid) if sysid else 0
+        except ValueError:
+            raise click.BadParameter(f"{sysid!r} is not a system id") from None
+        if key in spec:
+            raise click.BadParameter(f"response given twice for {'the other vehicles' if key == 0 else key}")
+        spec[key] = name
+    return spec[0] if list(spec) == [0] else spec
+
+
 def _fault(value: str) -> FaultSpec:
     """'SYSID|all:NAME[:key=value,...]'."""
     parts = value.split(":", 2)
@@ -78,6 +97,12 @@ def _fault(value: str) -> FaultSpec:
               help="start positions: line:SPACING (metres east) or N,E;N,E;... per vehicle")
 @click.option("--rates", type=click.Choice(["px4", "light"]), default="px4", show_default=True,
               help="telemetry profile: px4 (position 50 Hz) or light (10 Hz)")
+@click.option("--response", default=DEFAULT_RESPONSE, show_default=True, envvar="SIM_STUB_RESPONSE",
+              help="velocity response: px4 (PX4's controller on the SIH quadcopter, as measured) or fast (a 0.25 s "
+                   "lag); per vehicle: SYSID=RESPONSE,... after an optional one for the others, e.g. fast,3=px4 "
+                   "(env SIM_STUB_RESPONSE)")
+@click.option("--estimate-errors/--no-estimate-errors", default=None,
+              help="EKF-like velocity/position errors in what vehicles report and fly on (default: on for px4)")
 @click.option("--physics-hz", default=100.0, show_default=True, type=click.FloatRange(10, 1000))
 @click.option("--gps-delay", default=0.0, show_default=True, type=click.FloatRange(0), help="s until GPS lock")
 @click.option("--param", "params", multiple=True, help="PX4 parameter NAME=VALUE (repeatable)")
@@ -91,10 +116,11 @@ def _fault(value: str) -> FaultSpec:
               help="truth rows per second per vehicle (the file is flushed at least every second)")
 @click.option("--control-port", type=click.IntRange(0, 65535), default=None,
               help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
-@click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter")
+@click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter and estimate errors")
 @click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
 def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
-         rates: str, physics_hz: float, gps_delay: float, params: tuple[str, ...], faults: tuple[str, ...],
+         rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
+         params: tuple[str, ...], faults: tuple[str, ...],
          loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
          truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool) -> None:
     """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
@@ -110,7 +136,8 @@ def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset
         count=vehicles, gcs_base_port=gcs_base_port, vehicle_base_port=vehicle_base_port,
         system_id_offset=sysid_offset, home=_home(home), layout_ne_m=layout_ne, line_spacing_m=spacing,
         profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_param(p) for p in params),
-        faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed)
+        faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed, response=_response(response),
+        estimate_errors=estimate_errors)
     on_event = None if quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     try:
         engine = SwarmEngine(config, on_event)

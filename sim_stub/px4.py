@@ -1,7 +1,8 @@
 """PX4 conventions the emulator reproduces: flight-mode encoding, parameters, protocol constants.
 
-Sources: PX4 `px4_custom_mode.h` (main mode << 16 | sub mode << 24), PX4 parameter defaults (v1.14/1.15),
-and the measured MAVSDK 4.1 contract (/work/shared/notes/mavsdk4-contract.md).
+Sources: PX4 `px4_custom_mode.h` (main mode << 16 | sub mode << 24), PX4 parameter defaults (v1.14/1.15; the
+velocity-controller ones as read back from PX4 SITL, tests/data/px4_sitl/params.json), and the measured MAVSDK 4.1
+contract (/work/shared/notes/mavsdk4-contract.md).
 """
 
 from __future__ import annotations
@@ -73,6 +74,21 @@ PARAMS: dict[str, ParamSpec] = {
     "MPC_ACC_UP_MAX": ParamSpec(4.0),
     "MPC_ACC_DOWN_MAX": ParamSpec(3.0),
     "MPC_YAWRAUTO_MAX": ParamSpec(45.0),
+    # Position gains, velocity controller and attitude limits (the "px4" response, sim_stub/kinematics.py).
+    "MPC_XY_P": ParamSpec(0.95),
+    "MPC_Z_P": ParamSpec(1.0),
+    "MPC_XY_VEL_P_ACC": ParamSpec(1.8),
+    "MPC_XY_VEL_I_ACC": ParamSpec(0.4),
+    "MPC_XY_VEL_D_ACC": ParamSpec(0.2),
+    "MPC_Z_VEL_P_ACC": ParamSpec(4.0),
+    "MPC_Z_VEL_I_ACC": ParamSpec(2.0),
+    "MPC_Z_VEL_D_ACC": ParamSpec(0.0),
+    "MPC_TILTMAX_AIR": ParamSpec(45.0),
+    "MPC_THR_HOVER": ParamSpec(0.5),
+    "MPC_THR_MIN": ParamSpec(0.12),
+    "MPC_THR_MAX": ParamSpec(1.0),
+    "MC_ROLLRATE_MAX": ParamSpec(220.0),
+    "MC_PITCHRATE_MAX": ParamSpec(220.0),
     "COM_OF_LOSS_T": ParamSpec(1.0),
     "COM_OBL_RC_ACT": ParamSpec(5, is_int=True),
     "COM_DISARM_LAND": ParamSpec(2.0),

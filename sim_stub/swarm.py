@@ -76,7 +76,33 @@ class SwarmConfig:
     faults: list[FaultSpec] = field(default_factory=list)  # applied at start
     truth_log: str | None = None
     truth_log_hz: float = 10.0
-    seed: int | None = None
+    seed: int | None = None  # packet loss/jitter and, per vehicle, the estimate errors
+    # Velocity response ("px4": PX4's controller on the SIH quadcopter; "fast": a responsive first-order lag; see
+    # sim_stub/kinematics.py): one for every vehicle, or {system_id: response} with 0 = every other vehicle.
+    response: str | dict[int, str] = kinematics.DEFAULT_RESPONSE
+    estimate_errors: bool | None = None  # EKF-like errors in what vehicles report; None: on exactly for "px4"
+
+    def responses(self) -> list[str]:
+        """The velocity response of each vehicle (in system-id order); ValueError for unknown ones."""
+        spec = {0: self.response} if isinstance(self.response, str) else dict(self.response)
+        default = spec.pop(0, kinematics.DEFAULT_RESPONSE)
+        ids = range(self.system_id_offset + 1, self.system_id_offset + self.count + 1)
+        stray = set(spec) - set(ids)
+        if stray:
+            raise ValueError(f"response for unknown system id(s) {sorted(stray)}")
+        out = [spec.get(sysid, default) for sysid in ids]
+        unknown = set(out) - set(kinematics.RESPONSES)
+        if unknown:
+            raise ValueError(f"unknown response {min(unknown)!r} (one of {', '.join(kinematics.RESPONSES)})")
+        return out
+
+    def response_arg(self) -> str:
+        """`--response` of `python -m sim_stub` for this config (e.g. "px4" or "fast,2=px4")."""
+        if isinstance(self.response, str):
+            return self.response
+        spec = dict(self.response)
+        head = [spec.pop(0)] if 0 in spec else []
+        return ",".join(head + [f"{sysid}={name}" for sysid, name in sorted(spec.items())])
 
     def start_ne_m(self) -> list[tuple[float, float]]:
         """(north, east) start offset of each vehicle in the common frame, metres."""
@@ -122,8 +148,20 @@ class SwarmEngine:
         n = config.count
         start = np.array([[north, east, 0.0] for north, east in config.start_ne_m()], dtype=float)
         self._ground_down_m = start[:, 2].copy()
-        self._state = kinematics.KinematicState(start, np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n),
-                                                np.ones(n, dtype=bool))
+        self.responses = config.responses()
+        # The setpoint history spans the px4 loop's dead time with one new setpoint per tick, with margin.
+        slots = max(kinematics.DELAY_SLOTS, math.ceil(2 * kinematics.DEAD_TIME_S * config.physics_hz) + 2)
+        self._state = kinematics.KinematicState.at_rest(start, delay_slots=slots)
+        errors = config.estimate_errors
+        self._estimate = kinematics.estimate_model(
+            [r == "px4" if errors is None else errors for r in self.responses])
+        self._estimating = bool(self._estimate.enabled.any())
+        # One random stream per vehicle (seed, system id): a vehicle's estimate errors do not depend on the others.
+        self._noise_rngs = [np.random.default_rng(None if config.seed is None else [config.seed, i + 1
+                                                                                    + config.system_id_offset])
+                            for i in range(n)]
+        self._noise = np.zeros((0, n, 3))
+        self._noise_next = 0
         self.vehicles: list[Vehicle] = []
         self.telemetry: list[Telemetry] = []
         self._framers: list[Framer] = []
@@ -137,7 +175,7 @@ class SwarmEngine:
             self._parsers.append(Parser())
             send = self._sender(i)
             vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
-                              now, config.gps_lock_delay_s)
+                              now, config.gps_lock_delay_s, self.responses[i])
             telemetry = Telemetry(vehicle, config.profile, send, self._framers[i].fields_framer,
                                   self._outboxes[i].add, now)
             vehicle.streams = telemetry
@@ -306,6 +344,7 @@ class SwarmEngine:
         vel_cmd = np.zeros((n, 3))
         yaw_cmd = np.full(n, np.nan)
         motors = np.zeros(n, dtype=bool)
+        shaped = np.zeros(n, dtype=bool)
         for i, vehicle in enumerate(self.vehicles):
             if self._reboot_until[i] is not None:
                 continue
@@ -317,17 +356,23 @@ class SwarmEngine:
             vel_cmd[i] = out.vel_ned_mps
             yaw_cmd[i] = out.yaw_rad
             motors[i] = out.motors_on
-        state = kinematics.step(self._state, kinematics.Command(vel_cmd, yaw_cmd, motors, self._ground_down_m),
+            shaped[i] = out.shaped
+        state = self._state
+        if self._estimating:
+            state = kinematics.advance_estimate(state, self._estimate, dt_s, self._white())
+        state = kinematics.step(state, kinematics.Command(vel_cmd, yaw_cmd, motors, self._ground_down_m, shaped),
                                 self._limits(), dt_s)
         self._state = state
         roll, pitch = kinematics.attitude_rad(state)
-        lat, lon, alt = ned_to_geodetic(state.pos_ned_m, self.config.home)
-        pos_local = state.pos_ned_m - self._origins_m
-        rows = zip(pos_local.tolist(), state.vel_ned_mps.tolist(), lat.tolist(), lon.tolist(), alt.tolist(),
+        # What the vehicles estimate and report (the truth stays in self._state.pos_ned_m / vel_ned_mps).
+        pos_est = state.pos_ned_m + state.pos_err_m if self._estimating else state.pos_ned_m
+        vel_est = state.vel_ned_mps + state.vel_err_mps if self._estimating else state.vel_ned_mps
+        lat, lon, alt = ned_to_geodetic(pos_est, self.config.home)
+        pos_local = pos_est - self._origins_m
+        rows = zip(pos_local.tolist(), vel_est.tolist(), lat.tolist(), lon.tolist(), alt.tolist(),
                    roll.tolist(), pitch.tolist(), state.yaw_rad.tolist(), state.on_ground.tolist())
         for i, (vehicle, (p, v, la, lo, al, ro, pi, yaw, ground)) in enumerate(zip(self.vehicles, rows)):
-            vehicle.observe(pos_local[i], state.vel_ned_mps[i], yaw, ground,
-                            Report(tuple(p), tuple(v), la, lo, al, ro, pi, yaw))
+            vehicle.observe(pos_local[i], vel_est[i], yaw, ground, Report(tuple(p), tuple(v), la, lo, al, ro, pi, yaw))
             drain = FLIGHT_DRAIN_PER_S if motors[i] else IDLE_DRAIN_PER_S
             vehicle.battery_remaining = max(0.0, vehicle.battery_remaining - drain * dt_s)
             until = self._reboot_until[i]
@@ -342,16 +387,21 @@ class SwarmEngine:
             self._next_truth_log_s = now_s + 1.0 / self.config.truth_log_hz
             self._truth_log.write(self.truth(now_s))
 
+    def _white(self) -> np.ndarray:
+        """This tick's standard normal draws (N, 3), from each vehicle's own stream (drawn in blocks)."""
+        if self._noise_next >= len(self._noise):
+            block = 256
+            self._noise = np.stack([rng.standard_normal((block, 3)) for rng in self._noise_rngs], axis=1)
+            self._noise_next = 0
+        self._noise_next += 1
+        return self._noise[self._noise_next - 1]
+
     def _limits(self) -> kinematics.Limits:
-        """Kinematic limits from every vehicle's MPC_* parameters (rebuilt only after a parameter change)."""
+        """Kinematic limits from every vehicle's PX4 parameters (rebuilt only after a parameter change)."""
         version = sum(v.params_version for v in self.vehicles)
         if self._limits_cache is None or self._limits_cache[0] != version:
-            def col(name: str) -> np.ndarray:
-                return np.array([float(v.params[name]) for v in self.vehicles])
-
-            self._limits_cache = (version, kinematics.Limits(
-                col("MPC_XY_VEL_MAX"), col("MPC_Z_VEL_MAX_UP"), col("MPC_Z_VEL_MAX_DN"), col("MPC_ACC_HOR"),
-                col("MPC_ACC_UP_MAX"), col("MPC_ACC_DOWN_MAX"), np.radians(col("MPC_YAWRAUTO_MAX"))))
+            self._limits_cache = (version, kinematics.limits_from_params([v.params for v in self.vehicles],
+                                                                         self.responses))
         return self._limits_cache[1]
 
     # ---- reboot --------------------------------------------------------------------------------------

@@ -1,7 +1,9 @@
 """One emulated PX4 quadcopter: commander (arming, modes, failsafes), navigator and the MAVLink command side.
 
 The vehicle never touches sockets or clocks: the swarm feeds it messages and the time, reads its outputs
-(packed MAVLink frames via `send`) and asks it each tick for a velocity command (`control`).
+(packed MAVLink frames via `send`) and asks it each tick for a velocity command (`control`), which the swarm's
+kinematics turn into motion through the vehicle's velocity response (sim_stub/kinematics.py). Like PX4's navigator
+it works on its *estimated* position and velocity (`observe`; truth plus the estimate errors, when those are on).
 Positions here are in the vehicle's own local NED frame (origin at its boot position, as PX4's EKF origin).
 """
 
@@ -17,8 +19,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_stub import px4
 from sim_stub.geo import LocalFrame
+from sim_stub.kinematics import DEFAULT_RESPONSE
 
-HOLD_GAIN_PER_S = 1.0  # position error -> velocity in position-holding modes
+# Position error -> velocity of the "fast" response's vehicles; "px4" ones use PX4's MPC_XY_P / MPC_Z_P (the
+# slower PX4 velocity loop overshoots a take-off by ~0.8 m with the take-off gain below).
+HOLD_GAIN_PER_S = 1.0  # position-holding modes
 TAKEOFF_GAIN_PER_S = 2.0  # height error -> climb rate near the takeoff altitude (capped by MPC_TKO_SPEED)
 ARRIVED_M = 0.15
 LAND_FAST_ABOVE_M = 10.0  # PX4 descends at MPC_Z_VEL_MAX_DN above this height, MPC_LAND_SPEED below
@@ -90,6 +95,9 @@ class Outputs:
     vel_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
     yaw_rad: float = math.nan
     motors_on: bool = False
+    # An auto mode's setpoint, which PX4 shapes with acceleration-limited trajectories (MPC_ACC_HOR, ...);
+    # offboard setpoints go to the velocity controller as they are.
+    shaped: bool = False
 
 
 class Vehicle:
@@ -98,8 +106,10 @@ class Vehicle:
     def __init__(
         self, system_id: int, frame: LocalFrame, send: Callable[[mavlink.MAVLink_message], None], log: Log,
         params: dict[str, float | int] | None = None, boot_time_s: float = 0.0, gps_lock_delay_s: float = 0.0,
+        response: str = DEFAULT_RESPONSE,
     ) -> None:
         self.system_id = system_id
+        self.response = response  # the velocity response the swarm's kinematics give this vehicle
         self.frame = frame
         self.streams: Streams = NO_STREAMS
         self._send = send
@@ -411,7 +421,8 @@ class Vehicle:
     # ---- per-tick control ----------------------------------------------------------------------------
     def observe(self, pos_local_m: np.ndarray, vel_ned_mps: np.ndarray, yaw_rad: float, on_ground: bool,
                 report: Report) -> None:
-        """Take this tick's truth (local NED) from the physics, and what telemetry reports (unless frozen)."""
+        """Take this tick's estimated position and velocity (local NED; the truth when estimate errors are off),
+        ground contact, and what telemetry reports (unless frozen)."""
         self.pos_local_m, self.vel_ned_mps, self.yaw_rad, self.on_ground = pos_local_m, vel_ned_mps, yaw_rad, on_ground
         if not self.faults.telemetry_frozen:
             self.report = report
@@ -428,7 +439,7 @@ class Vehicle:
         if not self.armed:
             return self.out
         vel, yaw = self._mode_velocity(now_s)
-        self.out = Outputs(vel, yaw, True)
+        self.out = Outputs(vel, yaw, True, shaped=self.mode != "OFFBOARD")
         if not self.on_ground:
             self.has_flown = True
         self._auto_disarm(now_s)
@@ -466,10 +477,17 @@ class Vehicle:
             self.statustext(SEV_INFO, "Disarmed by auto preflight disarming")
             self._disarm("preflight timeout")
 
+    def _gains(self) -> tuple[float, float]:
+        """Position gains (horizontal, vertical) in 1/s: PX4's MPC_XY_P / MPC_Z_P for "px4" vehicles."""
+        if self.response == "px4":
+            return float(self.params["MPC_XY_P"]), float(self.params["MPC_Z_P"])
+        return HOLD_GAIN_PER_S, HOLD_GAIN_PER_S
+
     def _towards(self, target: np.ndarray, speed_mps: float) -> np.ndarray:
         """Velocity that brings the vehicle to target (local NED) and stops there."""
         err = np.nan_to_num(target - self.pos_local_m)  # NaN target axes are not position-controlled
-        vel = err * HOLD_GAIN_PER_S
+        gain_xy, gain_z = self._gains()
+        vel = err * np.array([gain_xy, gain_xy, gain_z])
         speed = float(np.linalg.norm(vel[:2]))
         if speed > speed_mps:
             vel[:2] *= speed_mps / speed
@@ -490,7 +508,8 @@ class Vehicle:
             target = self.target_local_m
             below_m = float(self.pos_local_m[2] - target[2])
             vel = self._towards(target, cruise)
-            vel[2] = -min(float(self.params["MPC_TKO_SPEED"]), max(TAKEOFF_GAIN_PER_S * below_m, 0.0))
+            gain = self._gains()[1] if self.response == "px4" else TAKEOFF_GAIN_PER_S
+            vel[2] = -min(float(self.params["MPC_TKO_SPEED"]), max(gain * below_m, 0.0))
             if below_m < ARRIVED_M:
                 self._set_mode("AUTO.LOITER", now_s)
                 self.target_local_m = target

@@ -66,9 +66,18 @@ def test_textual_is_confined_to_the_tui_package() -> None:
     assert _offenders(files, ("textual",)) == []
 
 
+# The lockstep simulator is the station closed around the emulator's plant (SwarmEngine), in one process and in
+# virtual time, as `fly --sim` already is with the emulator as a subprocess: that one module may import sim_stub.
+LOCKSTEP = ROOT / "groundstation" / "sim" / "lockstep.py"
+
+
 def test_emulator_and_station_do_not_import_each_other() -> None:
     assert _offenders(_sources("sim_stub"), ("groundstation",)) == []
-    assert _offenders(_sources("groundstation"), ("sim_stub",)) == []
+    assert _offenders([p for p in _sources("groundstation") if p != LOCKSTEP], ("sim_stub",)) == []
+
+
+def test_the_lockstep_exception_is_one_existing_module() -> None:
+    assert LOCKSTEP.is_file() and _offenders([LOCKSTEP], ("sim_stub",)) != []
 
 
 def test_checking_a_mission_does_not_load_mavsdk() -> None:

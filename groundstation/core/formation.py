@@ -14,8 +14,11 @@ Shapes (``spacing_m`` = distance between neighbours):
 - ``line``: abreast along body y. n = 4: the 4-triangle nominal flattened, evenly spaced (order 1, 3, 2, 0 from
   left to right, the apex moving to the right end). n = 6: the paper's triangle flattened with the paper's graph;
   the maths cannot make it evenly spaced: vehicles 1-5 end at 1, 2, 2, 1 spacings from vehicle 0 but vehicle 5 at 4
-  (with 250 m spacing: 250, 500, 500, 250 and 1000 m, not the paper's 750 m). Other n >= 4: evenly spaced,
-  index order from left to right, complete graph.
+  (with 250 m spacing: 250, 500, 500, 250 and 1000 m, not the paper's 750 m); order 3, 1, 0, 4, 2, 5 from left to
+  right, the triangle's own left-right order (no two slots meet in the blend from the triangle: they stay at least
+  sqrt(3)/2 spacings apart). Other n >= 4: evenly spaced, index order from left to right, complete graph.
+  Every blend (1 - u) I + u shape_matrix from the identity keeps a positive determinant until u = 1: changing
+  between a triangle and its line never mirrors the formation.
 """
 
 from __future__ import annotations
@@ -101,9 +104,12 @@ def _nominal(shape: str, n: int) -> tuple[np.ndarray, tuple[tuple[int, int], ...
             r = np.array(
                 [[2 * _SQRT3_2, 0.0], [_SQRT3_2, -0.5], [_SQRT3_2, 0.5], [0.0, -1.0], [0.0, 0.0], [0.0, 1.0]]
             )
-            flat = np.array(
-                [[0.0, 0.0], [0.5 / _SQRT3_2, -3.0]]
-            )  # the paper's line: 1, 2, 2, 1, 4 from vehicle 0
+            # the paper's line: 1, 2, 2, 1, 4 spacings from vehicle 0. Of the two flattenings that give these
+            # distances (y' = +-(3 y - x / (2 h))) this one keeps the triangle's left-right order (det of the
+            # blend (1 - u) I + u flat stays positive): the other mirrors it, so a quarter of the way through a
+            # blend from the triangle the slots collapse onto a line and every pair with equal x meets (vehicles
+            # 2 and 3, 1-based, swap sides; 4 and 6 too)
+            flat = np.array([[0.0, 0.0], [-0.5 / _SQRT3_2, 3.0]])
             edges = PAPER_EDGES_6
         else:
             raise FormationError(f"triangle needs 4 or 6 vehicles, got {n}")

@@ -116,6 +116,31 @@ class Gains(StrictModel):
     """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
 
 
+class VehicleResponse(StrictModel):
+    """How the vehicles follow a horizontal velocity setpoint: PX4's velocity loop on the airframe
+    (``core.vehicle_model``); the live law's gains and the safety filter's predictions are derived from it.
+    Defaults: PX4 SIH quadcopter, stock parameters (fitted to PX4 SITL, ``tests/data/px4_sitl/fit.json``)."""
+
+    vel_p_acc: float = Field(1.8, gt=0, le=20)
+    """PX4 MPC_XY_VEL_P_ACC: velocity error -> acceleration, (m/s^2) per (m/s)."""
+    vel_i_acc: float = Field(0.4, ge=0, le=20)
+    """PX4 MPC_XY_VEL_I_ACC: integral gain, (m/s^2) per m."""
+    vel_d_acc: float = Field(0.2, ge=0, le=5)
+    """PX4 MPC_XY_VEL_D_ACC: derivative gain, (m/s^2) per (m/s^2)."""
+    drag_per_s: float = Field(0.93, ge=0, le=10)
+    """Linear horizontal drag of the airframe, 1/s (SIH: SIH_KDV / SIH_MASS ~ 1)."""
+    attitude_lag_s: float = Field(0.2, ge=0, le=2)
+    """Time constant of the attitude loop (acceleration lag), seconds."""
+    dead_time_s: float = Field(0.045, ge=0, le=1)
+    """Dead time from setpoint to response, seconds."""
+    max_accel_mps2: float = Field(9.3, gt=0, le=20)
+    """Largest horizontal acceleration the vehicle can produce (tilt limit), m/s^2."""
+    latency_s: float = Field(0.05, ge=0, le=1)
+    """One-way link latency assumed by the gain design and the safety filter, seconds."""
+    phase_margin_deg: float = Field(55.0, ge=20, le=75)
+    """Phase margin the position-loop gains are designed for, degrees."""
+
+
 class Limits(StrictModel):
     """Safety limits; the station and the simulator enforce them, ``check`` tests the plan against them."""
 
@@ -127,6 +152,10 @@ class Limits(StrictModel):
     """Largest horizontal acceleration commanded, m/s^2."""
     min_separation_m: float = Field(2.0, gt=0)
     """Smallest allowed horizontal distance between two vehicles, metres (the separation force is unbounded there)."""
+    estimate_margin_m: float = Field(1.5, ge=0, le=20)
+    """Distance the safety filter and the formation changes keep beyond ``min_separation_m`` and every collision
+    radius, for position-estimate errors (PX4 SITL's EKF position strays up to ~0.5 m per axis from the truth, so
+    two vehicles' relative error reaches ~1 m), metres."""
     separation_influence_m: float | None = Field(None, gt=0)
     """Distance below which two vehicles repel each other, metres; default: 3 x ``min_separation_m``."""
     obstacle_margin_m: float = Field(1.0, ge=0)
@@ -143,6 +172,10 @@ class Limits(StrictModel):
     """Battery level that triggers the low-battery failsafe, percent."""
     transition_s: float = Field(5.0, ge=0)
     """Default duration of a formation change (shape, spacing or heading), seconds."""
+    settle_error_m: float = Field(0.5, gt=0, le=50)
+    """A goto or a formation change starts only once every vehicle is this close to its slot, metres."""
+    settle_timeout_s: float = Field(20.0, gt=0, le=600)
+    """Longest wait for the formation to settle before a step starts anyway (with an event), seconds."""
 
 
 class ObstacleSpec(StrictModel):
@@ -353,6 +386,8 @@ class Mission(StrictModel):
     """The vehicles, in formation slot order; at least three leaders that span the plane."""
     gains: Gains = Gains()
     """Control gains."""
+    vehicle: VehicleResponse = VehicleResponse()
+    """How the vehicles respond to velocity setpoints (default: PX4 SIH)."""
     limits: Limits = Limits()
     """Safety limits."""
     obstacles: list[ObstacleSpec] = []

@@ -2,7 +2,9 @@
 
 The leaders' reference is sampled once for every time step (``Reference.sample``, vectorised); each step then
 runs ``core.ControlStep.advance`` (``control_accel`` + ``integrate``, prepared once per formation) for the whole
-fleet (no per-vehicle Python loop).
+fleet (no per-vehicle Python loop). The vehicles start at ``simulation.initial_positions_ne_m`` when given, and
+the first formation's slots are assigned from there (as the station does from the real positions); otherwise each
+starts on its slot at mission time 0 (fleet order = slot order).
 
 Metrics (``SimulationMetrics``): distances are horizontal, metres; "vehicle 1" is the first fleet entry.
 """
@@ -17,7 +19,7 @@ import numpy as np
 
 from groundstation.core import ControlParams, ControlStep, Obstacles
 from groundstation.mission.convert import control_params, obstacles_ne
-from groundstation.mission.reference import Reference
+from groundstation.mission.reference import Reference, SlotAssignment
 from groundstation.mission.schema import Mission
 from groundstation.state import Role
 
@@ -51,12 +53,14 @@ class SimulationResult:
     obstacles: Obstacles
     path_ne_m: np.ndarray  # (k, 2) planned path of the formation centre
     metrics: SimulationMetrics
+    assignments: tuple[SlotAssignment, ...] = ()  # the reference's, one per formation in force (slots, stress)
 
 
 def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
     """Run ``mission`` offline; ``rotation=False`` switches the rotational force off (zeta1 = 0)."""
     settings = mission.simulation
-    reference = Reference.from_mission(mission)
+    given = settings.initial_positions_ne_m
+    reference = Reference.from_mission(mission, start_positions_ne_m=None if given is None else np.asarray(given))
     duration = settings.duration_s or reference.duration_s + settings.settle_s
     dt = settings.dt_s
     t = np.arange(int(np.ceil(duration / dt - 1e-9)) + 1) * dt
@@ -73,7 +77,7 @@ def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
     leaders = np.array([v.role is Role.LEADER for v in mission.fleet])
     metrics = _metrics(t, pos, vel, ref.slots_ne_m, leaders, obstacles, settings.target_tolerance_m, compute_s)
     return SimulationResult(t, pos, vel, ref.slots_ne_m, tuple(v.system_id for v in mission.fleet), leaders,
-                            obstacles, reference.path_ne_m(), metrics)
+                            obstacles, reference.path_ne_m(), metrics, reference.assignments)
 
 
 def _run(pos: np.ndarray, vel: np.ndarray, slots: np.ndarray, slots_vel: np.ndarray, formation_index: np.ndarray,

@@ -39,7 +39,8 @@ COLUMNS = (  # (key, header, width in cells): fixed, so that updates never re-la
     ("alt", "Alt m", 5),
     ("speed", "GS m/s", 6),
     ("slot", "Slot m", 6),
-    ("health", "Health / status", 30),
+    ("lag", "Lag s", 5),
+    ("health", "Health / status", 25),
 )
 
 
@@ -72,6 +73,7 @@ def vehicle_cells(v: VehicleSnapshot) -> dict[str, Text | str]:
         "alt": _num(v.altitude_m),
         "speed": _num(speed),
         "slot": _num(v.slot_error_m),
+        "lag": _num(v.response_lag_s),
         "health": Text(health, style="green" if v.health_ok and not v.health_detail else "yellow"),
     }
 

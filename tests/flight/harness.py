@@ -21,6 +21,9 @@ from sim_stub import FaultSpec, Swarm, SwarmConfig, VehicleTruth, free_port_bloc
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 SAMPLE_S = 0.1
+# "At rest" for a PX4 multicopter: hovering in HOLD, PX4 SITL's true speed was p50 0.27, p95 0.67 m/s (its EKF
+# velocity error, steps.csv before offboard); the PX4-faithful emulator reproduces that wander.
+HOVER_SPEED_MPS = 0.7
 
 
 @dataclass(frozen=True)

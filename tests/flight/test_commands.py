@@ -37,16 +37,19 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         assert all(t.mode == "OFFBOARD" for t in flight.truth())
         with pytest.raises(CommandRefused, match="hexagon"):
             await station.set_formation("hexagon")
-        with pytest.raises(CommandRefused, match="slots 1.3 m apart"):
-            await station.set_formation("square")  # line -> square at 5 m: two slots would pass too close
+        with pytest.raises(CommandRefused, match="slots 1.0 m apart"):
+            await station.set_formation("square", spacing_m=1.0)  # slots closer than the minimum separation
         await station.set_formation("triangle", spacing_m=6.0)
         await asyncio.sleep(survey.limits.transition_s + 4.0)
         snap = station.snapshot()
         pos = np.array([t.pos_ned_m[:2] for t in flight.truth()])
         assert snap.formation == "triangle" and snap.spacing_m == pytest.approx(6.0)
         assert np.linalg.norm(pos - np.array(snap.slots_ned_m), axis=1).max() < 1.0
-        base = np.linalg.norm(pos[1] - pos[2])  # triangle: base corners 1, 2 two spacings apart, 3 between
-        assert base == pytest.approx(12.0, abs=1.0) and np.linalg.norm(pos[3] - (pos[1] + pos[2]) / 2) < 1.0
+        def gaps(points: np.ndarray) -> np.ndarray:  # the shape, whoever flies which slot (the assignment's)
+            return np.sort(np.linalg.norm(points[:, None] - points[None], axis=-1)[np.triu_indices(4, 1)])
+
+        assert gaps(np.array(snap.slots_ned_m))[-1] == pytest.approx(12.0)  # base corners two spacings apart
+        assert np.abs(gaps(pos) - gaps(np.array(snap.slots_ned_m))).max() < 1.0
         await station.stop_formation()
         assert all(t.mode == HOLD for t in flight.truth())
         await station.land()

@@ -6,25 +6,22 @@ import numpy as np
 
 from tests.flight.harness import Flight, Sample, mission
 
-SETTLE_S = 3.0  # after a switch's transition ends, the formation error must be under the bound
-FORMATION_ERROR_BOUND_M = 2.5  # truth vs slot; includes lag behind the gotos' velocity steps (2 m/s)
+# settled formation error p95, truth vs slots (samples the station reports settled: mission running, settled after
+# its last change, nothing being avoided). The truth figure includes PX4's position-estimate error (~0.2 m per axis
+# per vehicle in the SITL data, so the max over 4 vehicles has a p95 near 0.7 m however well the station flies);
+# the station's own figure (its estimates vs slots) is what the control law is responsible for.
+TRUTH_P95_M = 1.2
+BELIEVED_MOVING_P95_M = 0.9
+BELIEVED_HOVER_P95_M = 0.9
 
 
-def settled_errors(samples: list[Sample], transition_s: float) -> dict[str, float]:
-    """Largest truth formation error per formation step, from its transition's end + SETTLE_S until the next
-    formation step starts or the formation flight ends (the first formation has no transition)."""
-    starts = [
-        (s.wall_s, s.snap.mission_step)
-        for k, s in enumerate(samples)
-        if "formation" in s.snap.mission_step and samples[k - 1].snap.mission_step != s.snap.mission_step
-    ]
-    out = {}
-    for k, (t0, step) in enumerate(starts):
-        t_from = t0 + (transition_s if k else 0.0) + SETTLE_S
-        t_to = starts[k + 1][0] if k + 1 < len(starts) else np.inf
-        errs = [e for s in samples if t_from <= s.wall_s < t_to and (e := s.formation_error_m()) is not None]
-        out[step] = max(errs) if errs else np.nan
-    return out
+def settled_p95(samples: list[Sample], moving: bool, believed: bool = False) -> float:
+    """p95 of the formation error over the settled samples with the reference moving (>= 1.9 m/s) or at rest."""
+    errs = [e for s in samples if s.snap.formation_settled and (s.snap.reference_speed_mps >= 1.9) == moving
+            and (moving or s.snap.reference_speed_mps < 0.01)
+            and (e := (s.snap.formation_error_m if believed else s.formation_error_m())) is not None]
+    assert errs, "no settled samples"
+    return float(np.percentile(errs, 95))
 
 
 async def test_demo_flies_to_the_end_safely_and_keeps_formation(tmp_path) -> None:
@@ -37,8 +34,9 @@ async def test_demo_flies_to_the_end_safely_and_keeps_formation(tmp_path) -> Non
     assert result.steps_done == len(demo.steps)
     assert flight.min_pair_distance_m() >= demo.limits.min_separation_m
     assert flight.min_obstacle_clearance_m() > 0.0
-    errors = settled_errors(flight.samples, demo.limits.transition_s)
-    assert len(errors) == 3, errors  # square, triangle, line
-    assert all(e < FORMATION_ERROR_BOUND_M for e in errors.values()), errors
+    figures = {(moving, believed): settled_p95(flight.samples, moving, believed)
+               for moving in (True, False) for believed in (True, False)}
+    assert figures[True, True] <= BELIEVED_MOVING_P95_M and figures[False, True] <= BELIEVED_HOVER_P95_M, figures
+    assert figures[True, False] <= TRUTH_P95_M and figures[False, False] <= TRUTH_P95_M, figures
     assert all(t.landed and not t.armed for t in end), end
     assert (tmp_path / "demo.jsonl").stat().st_size > 0

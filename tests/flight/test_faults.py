@@ -9,7 +9,7 @@ import numpy as np
 
 from groundstation.mission.schema import GotoStep
 from sim_stub import FaultSpec
-from tests.flight.harness import Flight, mission
+from tests.flight.harness import HOVER_SPEED_MPS, Flight, mission
 
 HOLD = "AUTO.LOITER"  # PX4's HOLD mode
 
@@ -86,7 +86,7 @@ async def test_a_leader_whose_link_drops_makes_everyone_hold() -> None:
         truth = await flight.wait_truth(lambda tr: all(t.mode == HOLD for t in tr), "everyone in hold", 6.0)
         result = await flight.station.wait_mission()
         await flight.wait_truth(
-            lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "everyone at rest", 6.0
+            lambda tr: all(t.mode == HOLD and speed(t) < HOVER_SPEED_MPS for t in tr), "everyone at rest", 6.0
         )
     assert not result.ok and result.state == "failed" and "leader lost" in result.reason
     assert all(not t.landed for t in truth)
@@ -105,7 +105,7 @@ async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
         time.sleep(2.0)  # noqa: ASYNC251 -- the stall: blocks the event loop on purpose
         report = await wait_event(flight, "control loop stalled")
         result = await flight.station.wait_mission()
-        await flight.wait_truth(lambda tr: all(speed(t) < 0.2 for t in tr), "everyone at rest", 8.0)
+        await flight.wait_truth(lambda tr: all(speed(t) < HOVER_SPEED_MPS for t in tr), "everyone at rest", 8.0)
         await asyncio.sleep(0.5)  # the log covers the rest
     rows = flight.truth_log_rows()
     for sid in [v.system_id for v in survey.fleet]:
@@ -117,7 +117,7 @@ async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
         later = [r for r in track if r.time_s >= held.time_s + 1.0]
         assert speed(later[0]) <= cruise - 1.0, (sid, cruise, later[0])  # decelerating at once
         braking = [speed(r) for r in track if held.time_s <= r.time_s <= held.time_s + braking_s + 1.0]
-        assert min(braking) < 0.3, (sid, cruise, min(braking))  # stopped (HOLD then returns to its hold point)
+        assert min(braking) < HOVER_SPEED_MPS, (sid, cruise, min(braking))  # stopped (then hovers, PX4-like)
     assert result.state == "failed" and "stalled" in result.reason
     stalled_s = float(report.split("stalled ")[1].split(" s")[0])
     assert 1.9 <= stalled_s <= 2.5, report  # the real stall (2 s), not the time since the watchdog fired
@@ -150,17 +150,19 @@ async def test_a_paused_mission_stops_in_place_then_resumes_and_holds_before_the
         await asyncio.sleep(1.0)
         await flight.station.pause_mission()  # the formation stays in offboard, its reference frozen
         paused = await flight.wait_truth(
-            lambda tr: all(speed(t) < 0.3 for t in tr), "paused formation at rest", 8.0
+            lambda tr: all(speed(t) < HOVER_SPEED_MPS for t in tr), "paused formation at rest", 8.0
         )
         assert (
             all(t.mode == "OFFBOARD" for t in paused) and flight.station.snapshot().mission_state == "paused"
         )
-        await asyncio.sleep(0.5)
-        assert all(speed(t) < 0.5 for t in flight.truth())  # and stays there
+        here = np.array([t.pos_ned_m[:2] for t in paused])
+        await asyncio.sleep(1.0)
+        moved = np.linalg.norm(np.array([t.pos_ned_m[:2] for t in flight.truth()]) - here, axis=1)
+        assert moved.max() < 1.0, moved  # and stays there (hover wander only)
         await flight.station.resume_mission()
         result = await flight.station.wait_mission()
         end = await flight.wait_truth(
-            lambda tr: all(t.mode == HOLD and speed(t) < 0.3 for t in tr), "at rest", 6.0
+            lambda tr: all(t.mode == HOLD and speed(t) < HOVER_SPEED_MPS for t in tr), "at rest", 6.0
         )
         furthest_north_m = max(s.pos_ne_m[:, 0].max() for s in flight.samples)
     assert result.state == "failed" and "geofence" in result.reason, result

@@ -26,7 +26,8 @@ LAYOUT_NE_M = [(0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (-5.0, 3.0)]  # distinct, so 
 def swarm() -> Iterator[Swarm]:
     gcs, vehicles = free_port_blocks(4)
     with Swarm(
-        count=4, gcs_base_port=gcs, vehicle_base_port=vehicles, system_id_offset=10, layout_ne_m=LAYOUT_NE_M
+        count=4, gcs_base_port=gcs, vehicle_base_port=vehicles, system_id_offset=10, layout_ne_m=LAYOUT_NE_M,
+        response="fast",  # the link, not the dynamics, is under test: a responsive vehicle without EKF errors
     ) as swarm:
         yield swarm
 

@@ -20,7 +20,7 @@ FAST = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 1.5, "COM_DISARM_LAND": 1.0, "MI
 
 @pytest.fixture
 def gcs(make_swarm) -> Iterator[tuple[Swarm, list[mavutil.mavfile]]]:
-    swarm = make_swarm(2, params=FAST)
+    swarm = make_swarm(2, params=FAST, response="fast")  # tight truth checks: no estimate errors, whatever the default
     conns = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=246, dialect="common")
              for port in swarm.gcs_ports]
     try:

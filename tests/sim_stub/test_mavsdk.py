@@ -19,7 +19,9 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from sim_stub import Swarm
 
-# Faster PX4 climb/descent than the defaults, to keep the file short (still PX4 parameters).
+# Faster PX4 climb/descent than the defaults, to keep the file short (still PX4 parameters). These tests check the
+# MAVSDK contract against tight truth tolerances: they fly the "fast" response (no estimate errors) whatever the
+# emulator's default.
 FAST = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 1.5, "COM_DISARM_LAND": 1.0, "MIS_TAKEOFF_ALT": 5.0}
 
 mavsdk.log_subscribe(lambda *args: True)  # silence MAVSDK's stdout log (process-global)
@@ -97,7 +99,7 @@ async def take_off(swarm: Swarm, drone: Drone, system_id: int) -> None:
 @asynccontextmanager
 async def one_airborne(make_swarm) -> AsyncIterator[tuple[Swarm, Drone]]:
     """A one-vehicle swarm, its MAVSDK ground station, and the vehicle hovering at 5 m."""
-    swarm = make_swarm(1, params=FAST)
+    swarm = make_swarm(1, params=FAST, response="fast")
     async with ground_station(swarm) as drones:
         await take_off(swarm, drones[1], 1)
         yield swarm, drones[1]
@@ -116,7 +118,7 @@ async def test_four_vehicles_discovered_by_system_id_and_healthy(make_swarm):
 
 
 async def test_takeoff_then_offboard_velocity_moves_truth_at_commanded_velocity(make_swarm):
-    swarm = make_swarm(2, params=FAST)
+    swarm = make_swarm(2, params=FAST, response="fast")
     async with ground_station(swarm) as drones:
         drone = drones[1]
         await take_off(swarm, drone, 1)
@@ -193,7 +195,7 @@ async def test_kill_drops_the_vehicle(make_swarm):
 
 
 async def test_fault_of_one_vehicle_leaves_the_others_flying(make_swarm):
-    swarm = make_swarm(3, params=FAST)
+    swarm = make_swarm(3, params=FAST, response="fast")
     async with ground_station(swarm) as drones:
         await asyncio.gather(*(take_off(swarm, drones[i], i) for i in (1, 2, 3)))
         swarm.inject(2, "gps_loss")

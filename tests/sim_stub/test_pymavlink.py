@@ -17,7 +17,7 @@ from sim_stub import Swarm
 
 @pytest.fixture
 def link(make_swarm) -> Iterator[tuple[Swarm, mavutil.mavfile]]:
-    swarm = make_swarm(2)
+    swarm = make_swarm(2, response="fast")  # reported positions checked against the truth: no estimate errors
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{swarm.gcs_ports[1]}", source_system=246, dialect="common")
     try:
         conn.wait_heartbeat(timeout=5)

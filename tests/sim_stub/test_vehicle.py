@@ -89,3 +89,20 @@ def test_takeoff_while_disarmed_waits_in_takeoff_mode_and_climbs_once_armed(vehi
     assert command(v, sent, 0.3, 400, 1) == M.MAV_RESULT_ACCEPTED
     out = v.control(0.4)
     assert out.motors_on and out.vel_ned_mps[2] == pytest.approx(-1.5)  # MPC_TKO_SPEED, up
+
+
+@pytest.mark.parametrize(("response", "gain"), [("fast", 1.0), ("px4", 0.95)])
+def test_auto_modes_shape_their_setpoints_offboard_does_not_and_px4_vehicles_use_mpc_xy_p(response, gain):
+    sent: list[M.MAVLink_message] = []
+    v = Vehicle(1, local_frame(np.zeros(3), PX4_HOME), sent.append, lambda sid, text: None, response=response)
+    v.control(0.0)
+    assert command(v, sent, 0.1, 400, 1) == M.MAV_RESULT_ACCEPTED
+    at(v, 5.0)
+    assert command(v, sent, 0.1, 176, 1, 4, 3) == M.MAV_RESULT_ACCEPTED  # HOLD here
+    v.observe(np.array([-1.0, 0.0, -5.0]), np.zeros(3), 0.0, False, Report())  # pushed 1 m south
+    hold = v.control(0.2)
+    assert hold.shaped and hold.vel_ned_mps[0] == pytest.approx(gain)  # MPC_XY_P for px4 vehicles
+    setpoint(v, 0.3)
+    assert command(v, sent, 0.3, 176, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
+    out = v.control(0.4)
+    assert v.mode == "OFFBOARD" and not out.shaped and out.vel_ned_mps[0] == pytest.approx(1.0)

@@ -69,6 +69,7 @@ def in_formation() -> StationSnapshot:
             yaw_deg=33.7,
             altitude_m=5.0,
             slot_error_m=0.5,
+            response_lag_s=0.9,
             setpoint_age_s=0.02,
             last_status_text="GPS glitch" if i == 3 else "",
         )

@@ -1,0 +1,47 @@
+"""Each vehicle's actual velocity response, estimated online and compared with the mission's vehicle model.
+
+Fed every control tick with the measured velocities and the commands sent (common NE frame, m/s); the estimate
+(first-order lag and gain, ``core.response_estimate``) goes to the flight log and the TUI, and a vehicle whose
+response differs from the model enough to matter for the gains and the safety filter's predictions gets one
+warning (repeated only after it came back within range).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from groundstation.core.response_estimate import ResponseEstimate, ResponseEstimator, model_reference
+from groundstation.core.vehicle_model import VehicleModel
+
+LAG_RATIO_WARN = 1.5  # estimated lag more than 1.5x (or less than 1/1.5 of) the model's: warn
+GAIN_DIFF_WARN = 0.3  # steady-state gain off by more than this: warn
+
+
+class ResponseMonitor:
+    """Estimator + the model's own reference fit + warning hysteresis, for the vehicles in fleet order."""
+
+    def __init__(self, ids: list[int], model: VehicleModel, dt_s: float) -> None:
+        self._ids = ids
+        self._estimator = ResponseEstimator(len(ids), dt_s)
+        self.model_lag_s, self.model_gain = model_reference(model, dt_s)
+        self._warned = np.zeros(len(ids), dtype=bool)
+
+    def update(self, vel_ne_mps: np.ndarray, cmd_ne_mps: np.ndarray, valid: np.ndarray) -> list[tuple[int, str]]:
+        """One tick; returns (system id, text) of new warnings."""
+        self._estimator.update(vel_ne_mps, cmd_ne_mps, valid)
+        est = self._estimator.estimate()
+        ratio = est.lag_s / self.model_lag_s
+        off = (ratio > LAG_RATIO_WARN) | (ratio < 1.0 / LAG_RATIO_WARN) | (
+            np.abs(est.gain - self.model_gain) > GAIN_DIFF_WARN)  # fmt: skip
+        off &= np.isfinite(ratio)
+        warnings = []
+        for k in np.flatnonzero(off & ~self._warned):
+            warnings.append((self._ids[k], (
+                f"vehicle {self._ids[k]} responds unlike the vehicle model: lag {est.lag_s[k]:.2f} s, gain "
+                f"{est.gain[k]:.2f} (model {self.model_lag_s:.2f} s, {self.model_gain:.2f}); check its "
+                "MPC_XY_VEL_* parameters against the mission's vehicle: section")))  # fmt: skip
+        self._warned = np.where(np.isfinite(ratio), off, self._warned)
+        return warnings
+
+    def estimate(self) -> ResponseEstimate:
+        return self._estimator.estimate()

@@ -1,0 +1,72 @@
+"""Formation flight on PX4's dynamics, in lockstep (the real Station against the emulator's PX4-faithful vehicles
+in virtual time), judged on the emulator's truth: starts a field would see (anywhere, a row, two missions in a row),
+and a short seeded Monte Carlo of bench/monte_carlo.py."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.mission.loader import load_mission
+from groundstation.sim.lockstep import CONNECT_TIMEOUT_S, Lockstep, run_lockstep
+from groundstation.sim.virtual_loop import run_virtual
+
+ROOT = Path(__file__).resolve().parents[2]
+DEMO = load_mission(ROOT / "missions" / "demo.yaml")
+# settled formation error p95: truth (includes PX4's EKF position error, ~0.2 m per axis per vehicle, so the max
+# over 4 vehicles has a p95 near 0.7 m however well the station flies) and as the station believed it (its control)
+TRUTH_P95_M = 1.5
+BELIEVED_HOVER_P95_M = 0.7
+
+
+def judged(result, mission=DEMO) -> None:
+    assert result.ok, (result.mission, [e.text for e in result.events if e.level != "info"])
+    assert result.min_separation_m >= mission.limits.min_separation_m, result.min_separation_m
+    assert result.min_obstacle_clearance_m > 0.0, result.min_obstacle_clearance_m
+    assert result.landed_disarmed
+    figures = (result.settled_moving_p95_m, result.settled_hover_p95_m, result.believed_hover_p95_m)
+    assert None not in figures, figures
+    assert figures[0] <= TRUTH_P95_M and figures[1] <= TRUTH_P95_M and figures[2] <= BELIEVED_HOVER_P95_M, figures
+
+
+def test_the_demo_on_px4_dynamics_holds_its_formation() -> None:
+    judged(run_lockstep(DEMO, seed=11, response="px4"))
+
+
+def test_the_demo_from_a_row_3_m_apart() -> None:
+    row = [(0.0, 3.0 * i) for i in range(4)]
+    judged(run_lockstep(DEMO, seed=12, response="px4", layout_ne_m=row))
+
+
+def test_two_demos_in_a_row_the_second_from_where_the_first_landed() -> None:
+    async def twice():
+        async with Lockstep(DEMO, seed=13, response="px4") as ls:
+            await ls.station.connect(timeout_s=CONNECT_TIMEOUT_S)
+            results = []
+            for _ in range(2):
+                start = [t.pos_ned_m[:2] for t in ls.truth()]
+                await ls.station.run_mission()
+                mission = await ls.station.wait_mission()
+                await asyncio.sleep(3.0)
+                results.append((start, ls.result(mission, 0.0)))
+            return results
+
+    (first_start, first), (second_start, second) = run_virtual(twice())
+    judged(first)
+    judged(second)
+    moved = np.linalg.norm(np.array(second_start) - np.array(first_start), axis=1)
+    assert moved.min() > 10.0  # the second really started elsewhere (where the first landed)
+
+
+def test_a_short_monte_carlo_has_no_breach() -> None:
+    spec = importlib.util.spec_from_file_location("monte_carlo", ROOT / "bench" / "monte_carlo.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    summary, _ = bench.run(4, seed=7, workers=1)
+    assert summary["separation_breaches"] == 0, summary
+    assert summary["obstacle_collisions"] == 0, summary
+    assert summary["success_rate"] == 1.0, summary
