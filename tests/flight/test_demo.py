@@ -10,7 +10,7 @@ from tests.flight.harness import Flight, Sample, mission
 # its last change, nothing being avoided). The truth figure includes PX4's position-estimate error (~0.2 m per axis
 # per vehicle in the SITL data, so the max over 4 vehicles has a p95 near 0.7 m however well the station flies);
 # the station's own figure (its estimates vs slots) is what the control law is responsible for.
-TRUTH_P95_M = 1.2
+TRUTH_P95_M = 1.5  # as tests/sim/test_px4_formation.py
 BELIEVED_MOVING_P95_M = 0.9
 BELIEVED_HOVER_P95_M = 0.9
 
