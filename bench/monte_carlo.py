@@ -12,8 +12,7 @@ Per trial (all drawn from ``--seed`` and the trial number, so every trial is rep
 - per-vehicle response lag drawn from 0.25-1.5 s: with the emulator's "px4" response the lag knob is the velocity
   loop's P gain MPC_XY_VEL_P_ACC, calibrated here once (63 % rise time of the true velocity after a 1 m/s offboard
   velocity step, per gain) and interpolated; lags outside what the gains reach are clipped to the reachable range
-  (reported). Without a "px4" response (older emulator) the lags cannot be varied and "fast" (0.25 s first-order
-  lag) is flown: reported as such;
+  (reported). With ``--response fast`` (0.25 s first-order lag) the lags cannot be varied: reported as such;
 - ``--loss`` % packet loss (default 10) on every link, both ways.
 
 Missions are built as ``Mission`` objects (schema validation + the loader's ``check_mission``), never as YAML.
@@ -30,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import functools
 import json
 import math
@@ -54,7 +52,6 @@ from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission, ObstacleSpec
 from groundstation.sim.lockstep import LockstepResult, run_lockstep
 from sim_stub import PX4_HOME, SwarmConfig, SwarmEngine
-from sim_stub import px4 as px4_params
 
 FIELD_M = 20.0
 MIN_GAP_M = 2.0
@@ -155,10 +152,6 @@ def _obstacle_on_a_leg(rng: np.random.Generator, mission: Mission, legs: list[tu
 
 # -- response lags -------------------------------------------------------------------------------------------
 
-def _has_px4_response() -> bool:
-    return "response" in {f.name for f in dataclasses.fields(SwarmConfig)} and LAG_KNOB in px4_params.PARAMS
-
-
 class _ClockedEngine(SwarmEngine):
     """An emulator engine on a hand-driven clock (no sockets: replies are discarded)."""
 
@@ -187,9 +180,8 @@ def calibrate_lags(gains: tuple[float, ...] = CALIBRATION_GAINS, hz: float = 100
     """(gain, lag s) for each MPC_XY_VEL_P_ACC: the 63 % rise time of the true north velocity after a 1 m/s
     offboard step from a hover, flown by the emulator's "px4" response without estimate errors (one engine, one
     vehicle per gain)."""
-    fields = {f.name for f in dataclasses.fields(SwarmConfig)}
-    quiet = {"estimate_errors": False} if "estimate_errors" in fields else {}  # the loop's lag, not EKF noise
-    config = SwarmConfig(count=len(gains), response="px4", seed=0, **quiet)  # type: ignore[call-arg]
+    # the loop's lag, not EKF noise
+    config = SwarmConfig(count=len(gains), response="px4", seed=0, estimate_errors=False)
     engine = _ClockedEngine(config)
     for v, gain in zip(engine.vehicles, gains, strict=True):
         engine.set_param(v.system_id, LAG_KNOB, gain)
@@ -220,8 +212,8 @@ def calibrate_lags(gains: tuple[float, ...] = CALIBRATION_GAINS, hz: float = 100
 
 
 def lag_table(response: str) -> tuple[tuple[float, float], ...] | None:
-    """The (gain, lag) calibration when the lags can be varied (the "px4" response exists), else None."""
-    return calibrate_lags() if response == "px4" and _has_px4_response() else None
+    """The (gain, lag) calibration when the lags can be varied (the "px4" response), else None ("fast")."""
+    return calibrate_lags() if response == "px4" else None
 
 
 def response_plan(rng: np.random.Generator, n: int, response: str,
@@ -229,8 +221,8 @@ def response_plan(rng: np.random.Generator, n: int, response: str,
     """Per-vehicle lags drawn from LAG_RANGE_S and how they are flown (``table``: ``lag_table``)."""
     drawn = [float(x) for x in rng.uniform(*LAG_RANGE_S, size=n)]
     if table is None:
-        return {"response": "fast" if response == "px4" else response, "vehicle_params": None, "lags_s": drawn,
-                "flown_lags_s": None, "knob": "none (no px4 response in this emulator: lags not varied)"}
+        return {"response": response, "vehicle_params": None, "lags_s": drawn,
+                "flown_lags_s": None, "knob": "none (the fast response has no lag knob: lags not varied)"}
     by_lag: dict[float, float] = {}
     for gain, lag in table:  # by lag; the smallest gain reaching each lag
         by_lag[round(lag, 3)] = min(gain, by_lag.get(round(lag, 3), math.inf))

@@ -173,11 +173,7 @@ def swarm_config(mission: Mission, *, seed: int, layout_ne_m: Sequence[tuple[flo
         unknown = sorted(wanted - set(RESPONSES))
         if unknown:
             raise GroundStationError(f"unknown vehicle response {unknown[0]!r} (expected one of {', '.join(RESPONSES)})")
-        if "response" in {f.name for f in dataclasses.fields(SwarmConfig)}:
-            extra["response"] = value
-        elif wanted != {"fast"}:
-            raise GroundStationError("this emulator has no 'px4' velocity response yet (SwarmConfig.response); "
-                                     "only today's 'fast' one")  # fmt: skip
+        extra["response"] = value
     return SwarmConfig(
         count=len(ids), gcs_base_port=GCS_BASE_PORT, vehicle_base_port=VEHICLE_BASE_PORT,
         system_id_offset=ids[0] - 1, home=home,

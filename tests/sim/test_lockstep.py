@@ -204,8 +204,7 @@ def test_a_short_seeded_monte_carlo_runs_and_repeats() -> None:
 def test_the_lag_knob_is_calibrated_on_the_px4_response() -> None:
     bench = _bench()
     table = bench.lag_table("px4")
-    if table is None:
-        pytest.skip("this emulator has no px4 velocity response")
+    assert table is not None
     gains, lags = zip(*table, strict=True)
     assert all(a >= b for a, b in itertools.pairwise(lags))  # a stiffer velocity loop responds sooner
     assert lags[0] > 1.5 and lags[-1] < 0.5  # the gains span the drawn 0.25-1.5 s (clipped below ~0.3 s)
