@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from groundstation.core.response_estimate import ResponseEstimate, ResponseEstimator, model_reference
+from groundstation.core.response_estimate import ResponseEstimator, model_reference
 from groundstation.core.vehicle_model import VehicleModel
 
 LAG_RATIO_WARN = 1.5  # estimated lag more than 1.5x (or less than 1/1.5 of) the model's: warn
@@ -25,11 +25,12 @@ class ResponseMonitor:
         self._estimator = ResponseEstimator(len(ids), dt_s)
         self.model_lag_s, self.model_gain = model_reference(model, dt_s)
         self._warned = np.zeros(len(ids), dtype=bool)
+        self.latest = self._estimator.estimate()  # as of the last update (read by every tick's frame)
 
     def update(self, vel_ne_mps: np.ndarray, cmd_ne_mps: np.ndarray, valid: np.ndarray) -> list[tuple[int, str]]:
         """One tick; returns (system id, text) of new warnings."""
         self._estimator.update(vel_ne_mps, cmd_ne_mps, valid)
-        est = self._estimator.estimate()
+        est = self.latest = self._estimator.estimate()
         ratio = est.lag_s / self.model_lag_s
         off = (ratio > LAG_RATIO_WARN) | (ratio < 1.0 / LAG_RATIO_WARN) | (
             np.abs(est.gain - self.model_gain) > GAIN_DIFF_WARN)  # fmt: skip
@@ -42,6 +43,3 @@ class ResponseMonitor:
                 "MPC_XY_VEL_* parameters against the mission's vehicle: section")))  # fmt: skip
         self._warned = np.where(np.isfinite(ratio), off, self._warned)
         return warnings
-
-    def estimate(self) -> ResponseEstimate:
-        return self._estimator.estimate()

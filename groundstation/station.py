@@ -555,7 +555,7 @@ class Station:
             heading_deg=g.heading_deg,
             formation_active=self._formation_active,
             min_separation_m=self._failsafe.min_separation_now_m,
-            response_lag_s=self._response.estimate().lag_s,
+            response_lag_s=self._response.latest.lag_s,
             formation_settled=out is not None and out.undisturbed and self._runner.advancing and g.settled(),
             reference_speed_mps=0.0 if out is None else float(np.hypot(*out.sample.center_vel_ne_mps)),
         )
