@@ -3,12 +3,13 @@ per-vehicle response lags and packet loss; judged on the emulator's truth.
 
 Per trial (all drawn from ``--seed`` and the trial number, so every trial is reproducible on its own):
 
-- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 2 m apart (the emulator's layout and the
-  mission's start: ``sim.start_offsets_ne_m``, ``start_center_ne_m`` = their centroid, explicit ``origin``);
+- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 2.5 m apart (``MIN_GAP_M``; the emulator's
+  layout and the mission's start: ``sim.start_offsets_ne_m``, ``start_center_ne_m`` = their centroid, explicit
+  ``origin``);
 - steps: takeoff, a first formation (square / triangle / line, heading 0-360 deg, spacing 4-8 m), 6 s to assemble
   from the layout, then 4 x (goto 8-14 m at 2 m/s, a formation change), hold 3 s, land;
 - an obstacle (collision radius 1 m, influence 3 m) on one goto leg, off the leg's centre line by up to half the
-  spacing, placed where ``check`` accepts it (leaders' planned slots clear of it);
+  spacing, placed where ``check`` accepts it (leaders' planned slots clear of it) and clear of the start layout;
 - per-vehicle response lag drawn from 0.25-1.5 s: with the emulator's "px4" response the lag knob is the velocity
   loop's P gain MPC_XY_VEL_P_ACC, calibrated here once (63 % rise time of the true velocity after a 1 m/s offboard
   velocity step, per gain) and interpolated; lags outside what the gains reach are clipped to the reachable range
@@ -54,7 +55,10 @@ from groundstation.sim.lockstep import LockstepResult, run_lockstep
 from sim_stub import PX4_HOME, SwarmConfig, SwarmEngine
 
 FIELD_M = 20.0
-MIN_GAP_M = 2.0
+# PX4's take-off holds each vehicle's *estimated* position and the truth drifts with the estimate error (0.15-0.2
+# m RMS per axis, steps.csv): two vehicles' relative drift reaches ~1 m at 4 sigma, before the station steers
+# anything. With starts 2 m apart and a 1.5 m minimum, 1 trial in 200 breached during take-off (seed 2, trial 25)
+MIN_GAP_M = 2.5
 SHAPES = ("square", "triangle", "line")
 CHANGES = 4
 LAG_RANGE_S = (0.25, 1.5)
@@ -117,7 +121,7 @@ def random_mission(rng: np.random.Generator, changes: int = CHANGES) -> tuple[Mi
             continue
         if check_mission(bare):
             continue
-        at = _obstacle_on_a_leg(rng, bare, legs, steps)
+        at = _obstacle_on_a_leg(rng, bare, legs, steps, np.asarray(layout))
         if at is None:
             continue
         mission = bare.model_copy(update={"obstacles": [ObstacleSpec(
@@ -129,12 +133,14 @@ def random_mission(rng: np.random.Generator, changes: int = CHANGES) -> tuple[Mi
 
 
 def _obstacle_on_a_leg(rng: np.random.Generator, mission: Mission, legs: list[tuple[np.ndarray, np.ndarray, int]],
-                       steps: list[Any]) -> np.ndarray | None:
+                       steps: list[Any], layout_ne_m: np.ndarray) -> np.ndarray | None:
     """A point on one goto leg (35-65 % along it, off its centre line by up to half the spacing) that the
-    leaders' planned slots clear by the collision radius + margin (what ``check`` demands), or None."""
+    leaders' planned slots and the start layout (n, 2) clear by the collision radius + margin (what ``check``
+    demands), or None."""
     reference = Reference.from_mission(mission)
     times = np.arange(0.0, reference.duration_s + 1e-9, 0.1)
     leaders = reference.sample(times).slots_ne_m[:, list(mission.leader_indices)].reshape(-1, 2)
+    points_to_clear = np.vstack([leaders, layout_ne_m])
     need = 1.0 + mission.limits.obstacle_margin_m + 0.1
     for k in rng.permutation(len(legs)):
         a, b, index = legs[k]
@@ -144,7 +150,7 @@ def _obstacle_on_a_leg(rng: np.random.Generator, mission: Mission, legs: list[tu
         along = rng.uniform(0.35, 0.65, size=30)
         side = rng.uniform(-0.5, 0.5, size=30) * spacing
         points = a + (b - a) * along[:, None] + np.array([-unit[1], unit[0]]) * side[:, None]
-        clear = np.linalg.norm(leaders[None] - points[:, None], axis=-1).min(axis=1) >= need
+        clear = np.linalg.norm(points_to_clear[None] - points[:, None], axis=-1).min(axis=1) >= need
         if clear.any():
             return points[np.flatnonzero(clear)[0]]
     return None

@@ -3,7 +3,8 @@
 Fed every control tick with the measured velocities and the commands sent (common NE frame, m/s); the estimate
 (first-order lag and gain, ``core.response_estimate``) goes to the flight log and the TUI, and a vehicle whose
 response differs from the model enough to matter for the gains and the safety filter's predictions gets one
-warning (repeated only after it came back within range).
+warning (repeated only after it came back well within range: a hysteresis band, so an estimate hovering at a
+threshold does not repeat it every few ticks).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from groundstation.core.vehicle_model import VehicleModel
 
 LAG_RATIO_WARN = 1.5  # estimated lag more than 1.5x (or less than 1/1.5 of) the model's: warn
 GAIN_DIFF_WARN = 0.3  # steady-state gain off by more than this: warn
+REARM_FRACTION = 0.6  # a warned vehicle is warned again only after lag ratio and gain came back within 60 % of
+# those bands (lag ratio within 1.3x, gain within 0.18)
 
 
 class ResponseMonitor:
@@ -32,14 +35,18 @@ class ResponseMonitor:
         self._estimator.update(vel_ne_mps, cmd_ne_mps, valid)
         est = self.latest = self._estimator.estimate()
         ratio = est.lag_s / self.model_lag_s
-        off = (ratio > LAG_RATIO_WARN) | (ratio < 1.0 / LAG_RATIO_WARN) | (
-            np.abs(est.gain - self.model_gain) > GAIN_DIFF_WARN)  # fmt: skip
-        off &= np.isfinite(ratio)
+        off = self._outside(ratio, est.gain, 1.0) & np.isfinite(ratio)
+        back = ~self._outside(ratio, est.gain, REARM_FRACTION) & np.isfinite(ratio)
         warnings = []
         for k in np.flatnonzero(off & ~self._warned):
             warnings.append((self._ids[k], (
                 f"vehicle {self._ids[k]} responds unlike the vehicle model: lag {est.lag_s[k]:.2f} s, gain "
                 f"{est.gain[k]:.2f} (model {self.model_lag_s:.2f} s, {self.model_gain:.2f}); check its "
                 "MPC_XY_VEL_* parameters against the mission's vehicle: section")))  # fmt: skip
-        self._warned = np.where(np.isfinite(ratio), off, self._warned)
+        self._warned = (self._warned | off) & ~back
         return warnings
+
+    def _outside(self, lag_ratio: np.ndarray, gain: np.ndarray, fraction: float) -> np.ndarray:
+        """Lag ratio or gain outside ``fraction`` of the warning bands."""
+        log_band = fraction * np.log(LAG_RATIO_WARN)
+        return (np.abs(np.log(lag_ratio)) > log_band) | (np.abs(gain - self.model_gain) > fraction * GAIN_DIFF_WARN)

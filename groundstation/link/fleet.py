@@ -37,8 +37,11 @@ from groundstation.link.telemetry import (
 from groundstation.link.urls import ConnectionUrl, check_port_free, parse_connection
 from groundstation.state import Event
 
-ARM_CONFIRM_S = 3.0  # armed/disarmed must show in telemetry (1 Hz heartbeat) this long after the ACK
-MODE_CONFIRM_S = 4.0  # a mode change must show in telemetry this long after the ACK (heartbeat lag ~1 s)
+# armed state and mode arrive only in the 1 Hz HEARTBEAT: confirming them waits for ~6 heartbeats, so that a
+# lossy radio does not turn an accepted command into a refusal (at 10 % loss, 3 heartbeats in a row are lost
+# once in 1000 tries: the Monte Carlo saw it; 6 in a row once in a million)
+ARM_CONFIRM_S = 6.0  # armed/disarmed must show in telemetry this long after the ACK
+MODE_CONFIRM_S = 7.0  # a mode change must show in telemetry this long after the ACK (heartbeat lag ~1 s)
 STATUS_TEXT_GRACE_S = 0.3  # after a refusal, wait this long for the vehicle's STATUSTEXT explaining it
 STATUS_TEXT_LOOKBACK_S = 0.5  # a STATUSTEXT this long before the command started can still explain it
 DISCOVERY_POLL_S = 0.5  # re-list systems at least this often while connecting

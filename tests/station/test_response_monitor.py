@@ -1,0 +1,41 @@
+"""The response warning is given once per excursion: an estimate hovering at the threshold does not flood the
+operator's event log (seen in the Monte Carlo: the same warning every second or two)."""
+
+import numpy as np
+
+from groundstation.core.response_estimate import ResponseEstimate
+from groundstation.core.vehicle_model import VehicleModel
+from groundstation.response_monitor import LAG_RATIO_WARN, ResponseMonitor
+
+
+class _Scripted:
+    """Stands in for the estimator: returns the scripted lag ratios (times the model's lag) one per update."""
+
+    def __init__(self, monitor: ResponseMonitor, ratios: list[float]) -> None:
+        self._lags = [r * monitor.model_lag_s for r in ratios]
+        self._gain = monitor.model_gain
+
+    def update(self, *_: object) -> None:
+        pass
+
+    def estimate(self) -> ResponseEstimate:
+        lag = self._lags.pop(0)
+        return ResponseEstimate(np.array([lag]), np.array([self._gain]), np.array([500]))
+
+
+def _warnings(ratios: list[float]) -> int:
+    monitor = ResponseMonitor([7], VehicleModel(), 0.05)
+    monitor._estimator = _Scripted(monitor, ratios)  # type: ignore[assignment]
+    zero = np.zeros((1, 2))
+    return sum(len(monitor.update(zero, zero, np.array([True]))) for _ in ratios)
+
+
+def test_an_estimate_hovering_at_the_threshold_warns_once() -> None:
+    w = LAG_RATIO_WARN
+    hovering = [1.0, w * 1.02, w * 0.98, w * 1.03, w * 0.97, w * 1.01, 1.0 / (w * 1.02), w * 1.02]
+    assert _warnings(hovering) == 1
+
+
+def test_a_vehicle_that_came_back_and_left_again_is_warned_again() -> None:
+    w = LAG_RATIO_WARN
+    assert _warnings([1.0, w * 1.05, 1.05, w * 1.05]) == 2
