@@ -1,8 +1,9 @@
-"""The fleet link: one MAVSDK 4 instance talking to every vehicle of the swarm.
+"""The fleet link: one MAVSDK 4 instance talking to every vehicle of the swarm, through the station's relay.
 
-One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle (PX4 SITL convention:
-vehicle i has system id i+1 and sends from UDP 14580+i to the station's 14540+i). Vehicles are matched by
-system id, never by discovery order; other systems are ignored. Telemetry is cached (latest value only, see
+One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle, to that vehicle's private port on
+the relay (``relay.py``), which owns the field connections (PX4 SITL convention: vehicle i has system id i+1 and
+sends from UDP 14580+i to the station's 14540+i; several vehicles may share one connection). Vehicles are matched
+by system id, never by discovery order; the relay rejects other systems and spoofers. Telemetry is cached (latest value only, see
 ``telemetry.py``), actions are confirmed from telemetry where an ACK proves nothing (mode changes), and every
 MAVSDK error is translated here into :mod:`groundstation.errors` types.
 """
@@ -34,7 +35,8 @@ from groundstation.link.telemetry import (
     convert_positions,
     start_streams,
 )
-from groundstation.link.urls import ConnectionUrl, check_port_free, parse_connection
+from groundstation.link.relay import Relay
+from groundstation.link.urls import ConnectionUrl, parse_connection
 from groundstation.state import Event
 
 ARM_CONFIRM_S = 3.0  # armed/disarmed must show in telemetry (1 Hz heartbeat) this long after the ACK
@@ -60,7 +62,7 @@ class VehicleLinkSpec:
     """One expected vehicle: its MAVLink system id and where it talks to the station."""
 
     system_id: int
-    connection: str  # "udpin://127.0.0.1:14540" (MAVSDK 4) or pymavlink-style "udpin:127.0.0.1:14540"
+    connection: str  # "udpin://127.0.0.1:14540" (MAVSDK 4) or pymavlink-style "udpin:127.0.0.1:14540"; see urls.py
 
 
 @dataclass(frozen=True)
@@ -98,24 +100,26 @@ class FleetLink:
         clock: Callable[[], float] = time.monotonic,
         on_event: Callable[[Event], None] | None = None,
         telemetry_rate_hz: float = 20.0,
+        signing_key: bytes | None = None,
     ) -> None:
+        """``signing_key``: 32 bytes; when given, the relay signs what it sends and refuses unsigned frames."""
         if not specs:
             raise LinkError("no vehicles given")
         self._vehicles: dict[int, _Vehicle] = {}
-        ports: dict[int, int] = {}
+        ports: dict[tuple[str, int], tuple[int, str]] = {}
         for spec in specs:
             if spec.system_id in self._vehicles:
                 raise LinkError(f"vehicle {spec.system_id} is listed twice")
             if not 0 < spec.system_id < 256:
                 raise LinkError(f"vehicle system id {spec.system_id} is not in 1..255")
             url = parse_connection(spec.connection)
-            if url.listen_port is not None:
-                if url.listen_port in ports:
+            if url.kind in ("udpin", "tcpin"):  # one port, one spelling: vehicles sharing it share one endpoint
+                other_id, other_url = ports.setdefault((url.kind, url.port), (spec.system_id, url.mavsdk_url))
+                if other_url != url.mavsdk_url:
                     raise LinkError(
-                        f"vehicles {ports[url.listen_port]} and {spec.system_id} both listen on UDP port "
-                        f"{url.listen_port}; give each vehicle its own port"
+                        f"vehicles {other_id} and {spec.system_id} listen on port {url.port} as {other_url} and "
+                        f"{url.mavsdk_url}; vehicles sharing a port must give the same connection"
                     )
-                ports[url.listen_port] = spec.system_id
             self._vehicles[spec.system_id] = _Vehicle(spec, url, VehicleCache(spec.system_id, clock))
         self._first_id = specs[0].system_id
         self._origin = origin
@@ -126,7 +130,8 @@ class FleetLink:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._systems_changed = asyncio.Event()
-        self._ignored_ids: set[int] = set()
+        self._signing_key = signing_key
+        self._relay: Relay | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------------------
 
@@ -139,14 +144,19 @@ class FleetLink:
         _log_links.append(self)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
+            self._relay = Relay(
+                {sid: v.url for sid, v in self._vehicles.items()},
+                signing_key=self._signing_key,
+                on_event=self._relay_event,
+            )
+            self._relay.open()
             for vehicle in self._vehicles.values():
-                check_port_free(vehicle.url)
-            for vehicle in self._vehicles.values():
+                private_url = self._relay.mavsdk_url(vehicle.spec.system_id)
                 try:
-                    await self._mavsdk.add_any_connection(vehicle.url.mavsdk_url)
+                    await self._mavsdk.add_any_connection(private_url)
                 except MavsdkConnectionError as exc:
                     raise LinkError(
-                        f"vehicle {vehicle.spec.system_id}: cannot open {vehicle.url.mavsdk_url}: {exc}"
+                        f"vehicle {vehicle.spec.system_id}: cannot open the relay's {private_url}: {exc}"
                     ) from exc
             self._tasks.append(asyncio.create_task(self._watch_new_systems(), name="fleet-discovery"))
         except BaseException:
@@ -169,6 +179,9 @@ class FleetLink:
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None
+        if self._relay is not None:
+            self._relay.close()
+            self._relay = None
         if self in _log_links:
             _log_links.remove(self)
             if not _log_links:
@@ -527,10 +540,7 @@ class FleetLink:
         for system in await self._mavsdk.get_systems():
             system_id = await system.get_system_id()
             vehicle = self._vehicles.get(system_id)
-            if vehicle is None:
-                if system_id not in self._ignored_ids:
-                    self._ignored_ids.add(system_id)
-                    self._emit("link", f"ignoring system {system_id}: not in the fleet", system_id, "info")
+            if vehicle is None:  # the relay forwards only fleet ids; a safety net all the same
                 continue
             if vehicle.plugins is not None or not (
                 await system.is_connected() and await system.has_autopilot()
@@ -607,6 +617,19 @@ class FleetLink:
             else "info"
         )
         self._emit("statustext", item.text, cache.system_id, level)
+
+    def relay_counters(self) -> dict[str, int]:
+        """Messages the relay forwarded (``to_station``, ``to_vehicles``) and rejected (``spoofer``, ``stranger``,
+        ``unsigned``, ``misaddressed``), since the link opened."""
+        return dict(self._relay.counters) if self._relay is not None else {}
+
+    def _relay_event(self, text: str, level: str, system_id: int | None) -> None:
+        """A relay report becomes an event; called on the relay's thread."""
+        if self._loop is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._emit, "link", text, system_id, level)
+            except RuntimeError:  # the loop is already closed
+                pass
 
     def _log_to_events(self, level: LogLevel, message: str) -> None:
         """A MAVSDK WARN/ERROR line becomes an event; called on MAVSDK's threads."""

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 
 from groundstation.errors import LinkError
-from groundstation.link.urls import check_port_free, parse_connection
+from groundstation.link.urls import parse_connection
 
 
 @pytest.mark.parametrize(
@@ -21,6 +19,9 @@ from groundstation.link.urls import check_port_free, parse_connection
         ("udpout://localhost:14580", "udpout://localhost:14580", None),
         ("udpout:10.0.0.2:14581", "udpout://10.0.0.2:14581", None),
         ("serial:///dev/ttyUSB0:57600", "serial:///dev/ttyUSB0:57600", None),
+        ("/dev/ttyACM0,115200", "serial:///dev/ttyACM0:115200", None),  # pymavlink
+        ("tcpin://0.0.0.0:5760", "tcpin://0.0.0.0:5760", None),
+        ("tcpout://localhost:5760", "tcpout://localhost:5760", None),
     ],
 )
 def test_accepted_forms_become_mavsdk4_urls(written: str, mavsdk_url: str, port: int | None) -> None:
@@ -38,6 +39,10 @@ def test_accepted_forms_become_mavsdk4_urls(written: str, mavsdk_url: str, port:
         ("udpout://0.0.0.0:14540", "vehicle's address"),
         ("udp://127.0.0.1:14540?x=1", "expected udpin://"),
         ("tcp://127.0.0.1:5760", "unknown scheme 'tcp'"),
+        ("udpin://127.0.0.1:\uff11\uff14\uff15\uff14\uff10", "1 to 65535"),  # full-width digits
+        ("tcpin://localhost:5760", "local IP address"),
+        ("serial:///dev/ttyUSB0:12345", "baud rate"),
+        ("serial://ttyUSB0", "serial:///dev/"),
         ("14540", "expected udpin://"),
     ],
 )
@@ -45,15 +50,3 @@ def test_invalid_forms_are_refused_with_a_reason(written: str, complaint: str) -
     with pytest.raises(LinkError, match="invalid connection") as info:
         parse_connection(written)
     assert complaint in str(info.value)
-
-
-def test_a_taken_udpin_port_is_refused_naming_it() -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
-        squatter.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as MAVSDK binds
-        squatter.bind(("127.0.0.1", 0))
-        port = squatter.getsockname()[1]
-        with pytest.raises(LinkError, match=f"UDP port {port} .* already in use"):
-            check_port_free(parse_connection(f"udpin://127.0.0.1:{port}"))
-        with pytest.raises(LinkError, match=f"UDP port {port}"):
-            check_port_free(parse_connection(f"udpin://0.0.0.0:{port}"))
-    check_port_free(parse_connection(f"udpin://127.0.0.1:{port}"))  # free again once closed
