@@ -126,6 +126,11 @@ class Swarm(SwarmHandle):
             engine.close()
 
     @property
+    def link_path(self) -> str:
+        """Where a ground station reaches the shared link (``config.link`` other than udp), e.g. the pty's path."""
+        return self.run_in_loop(lambda: self.engine.shared.path if self.engine.shared is not None else "")
+
+    @property
     def engine(self) -> SwarmEngine:
         """The engine (touch it only through run_in_loop)."""
         assert self._engine is not None

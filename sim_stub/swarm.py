@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_stub import kinematics, px4
+from sim_stub import kinematics, links, px4
 from sim_stub.geo import Geodetic, local_frame, ned_to_geodetic
 from sim_stub.telemetry import Telemetry
 from sim_stub.truth import TruthLog, VehicleTruth
 from sim_stub.vehicle import Report, Vehicle
-from sim_stub.wire import Framer, Outbox, Parser
+from sim_stub.wire import Framer, Outbox, Parser, Signer
 
 log = logging.getLogger("sim_stub")
 
@@ -81,6 +81,8 @@ class SwarmConfig:
     # sim_stub/kinematics.py): one for every vehicle, or {system_id: response} with 0 = every other vehicle.
     response: str | dict[int, str] = kinematics.DEFAULT_RESPONSE
     estimate_errors: bool | None = None  # EKF-like errors in what vehicles report; None: on exactly for "px4"
+    link: str = "udp"  # "udp" (one port per vehicle) or one link for all vehicles: see sim_stub/links.py
+    signing_key: bytes | None = None  # 32 bytes: MAVLink 2 signing of everything sent, unsigned frames refused
 
     def responses(self) -> list[str]:
         """The velocity response of each vehicle (in system-id order); ValueError for unknown ones."""
@@ -137,6 +139,10 @@ class SwarmEngine:
             raise ValueError(f"unknown telemetry profile {config.profile!r} (px4 or light)")
         if config.truth_log and not 1.0 <= config.truth_log_hz <= 100.0:
             raise ValueError("truth_log_hz must be within 1..100 (the log is flushed at least every second)")
+        if config.link not in links.KINDS:
+            raise ValueError(f"unknown link {config.link!r} (one of {', '.join(links.KINDS)})")
+        if config.signing_key is not None and len(config.signing_key) != 32:
+            raise ValueError("a MAVLink signing key is 32 bytes")
         unknown = set(config.params) - set(px4.PARAMS)
         if unknown:
             raise ValueError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
@@ -172,7 +178,7 @@ class SwarmEngine:
             sysid = config.system_id_offset + i + 1
             self._framers.append(Framer(sysid, 1))
             self._outboxes.append(Outbox())
-            self._parsers.append(Parser())
+            self._parsers.append(Parser(config.signing_key))
             send = self._sender(i)
             vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
                               now, config.gps_lock_delay_s, self.responses[i])
@@ -184,6 +190,9 @@ class SwarmEngine:
         self.link = [LinkFaults() for _ in range(n)]
         self._remote = [("127.0.0.1", config.gcs_base_port + i) for i in range(n)]
         self._transports: list[asyncio.DatagramTransport] = []
+        self.shared: links.SharedLink | None = None  # the one link of every vehicle (config.link != "udp")
+        self._shared_parser = Parser(config.signing_key, stream=config.link in links.STREAM_KINDS)
+        self._signer = Signer(config.signing_key) if config.signing_key is not None else None
         self._reboot_until: list[float | None] = [None] * n
         self._origins_m = np.array([v.frame.origin_common_m for v in self.vehicles])  # (N, 3) local origins
         self._limits_cache: tuple[int, kinematics.Limits] | None = None
@@ -223,6 +232,17 @@ class SwarmEngine:
     async def open(self) -> None:
         """Bind every vehicle's UDP port (127.0.0.1:vehicle_base_port + i); PortInUseError if one is taken."""
         loop = asyncio.get_running_loop()
+        if self.config.link != "udp":
+            self.shared = links.make(self.config.link, self.config.gcs_base_port, self.config.vehicle_base_port,
+                                     self._receive_shared)
+            try:
+                await self.shared.open()
+            except OSError as exc:
+                self.shared = None
+                if exc.errno == errno.EADDRINUSE:
+                    raise PortInUseError(self.config.vehicle_base_port, f"{self.config.link} link") from exc
+                raise
+            return
         try:
             for i in range(len(self.vehicles)):
                 port = self.config.vehicle_base_port + i
@@ -243,6 +263,9 @@ class SwarmEngine:
         for transport in self._transports:
             transport.close()
         self._transports.clear()
+        if self.shared is not None:
+            self.shared.close()
+            self.shared = None
         if self._truth_log:
             self._truth_log.close()
             self._truth_log = None
@@ -263,7 +286,7 @@ class SwarmEngine:
 
     def _transmit(self, i: int, data: bytes) -> None:
         faults = self.link[i]
-        if faults.down or self._reboot_until[i] is not None or not self._transports:
+        if faults.down or self._reboot_until[i] is not None or not (self._transports or self.shared):
             return
         if faults.loss_down_pct and self._rng.random() * 100 < faults.loss_down_pct:
             return
@@ -272,10 +295,14 @@ class SwarmEngine:
         if delay > 0:
             asyncio.get_running_loop().call_later(delay, self._sendto, i, data)
         else:
-            self._transports[i].sendto(data, self._remote[i])
+            self._sendto(i, data)
 
     def _sendto(self, i: int, data: bytes) -> None:
-        if self._transports:
+        if self._signer is not None:
+            data = self._signer.sign(data)
+        if self.shared is not None:
+            self.shared.send(data)
+        elif self._transports:
             self._transports[i].sendto(data, self._remote[i])
 
     def _delay_s(self, faults: LinkFaults) -> float:
@@ -303,6 +330,36 @@ class SwarmEngine:
         try:
             messages = self._parsers[i].parse(data)
         except mavlink.MAVError:
+            return
+        self._handle(i, messages)
+
+    def _receive_shared(self, data: bytes, _addr: object) -> None:
+        """Bytes on the shared link: each message goes to the vehicle it targets (all for target 0)."""
+        try:
+            messages = self._shared_parser.parse(data)
+        except mavlink.MAVError:
+            return
+        groups: dict[int, list[mavlink.MAVLink_message]] = {}
+        everyone = range(len(self.vehicles))
+        for msg in messages:
+            target = getattr(msg, "target_system", 0)
+            index = target - self.config.system_id_offset - 1
+            for i in everyone if target == 0 else [index] if 0 <= index < len(self.vehicles) else []:
+                groups.setdefault(i, []).append(msg)
+        for i, group in groups.items():
+            faults = self.link[i]
+            if faults.down or self._reboot_until[i] is not None:
+                continue
+            if faults.loss_up_pct and self._rng.random() * 100 < faults.loss_up_pct:
+                continue
+            delay = self._delay_s(faults)
+            if delay > 0:
+                asyncio.get_running_loop().call_later(delay, self._handle, i, group)
+            else:
+                self._handle(i, group)
+
+    def _handle(self, i: int, messages: list[mavlink.MAVLink_message]) -> None:
+        if self._reboot_until[i] is not None:
             return
         vehicle, now = self.vehicles[i], self.now_s()
         for msg in messages:
@@ -497,6 +554,7 @@ class SwarmEngine:
             "lateness_max_ms": float(lateness.max()), "tick_p50_ms": float(np.percentile(tick, 50)),
             "tick_p99_ms": float(np.percentile(tick, 99)),
             "setpoints_received": sum(v.setpoints_received for v in self.vehicles),
+            "unsigned_refused": sum(p.rejected for p in [*self._parsers, self._shared_parser]),
         }
 
     def reset_statistics(self) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import operator
 import struct
+import time
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -114,15 +115,57 @@ class Outbox:
 _FAST_IN = {mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, mavlink.MAVLINK_MSG_ID_HEARTBEAT}
 
 
-class Parser:
-    """Incoming datagrams -> pymavlink messages. Unsigned MAVLink 2 frames of the hot ids (setpoints,
-    heartbeats) are decoded here directly (CRC checked); everything else goes through pymavlink's parser."""
+def signing_timestamp() -> int:
+    """Now in MAVLink signing units: 10 us since 2015-01-01 UTC."""
+    return int((time.time() - 1420070400) * 100_000)
 
-    def __init__(self) -> None:
-        self._slow = mavlink.MAVLink(None)
+
+def _signing_mav(key: bytes) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None)
+    mav.signing.secret_key = key
+    mav.signing.timestamp = signing_timestamp()
+    mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: False  # counts refused frames in reject_count
+    return mav
+
+
+class Signer:
+    """Signs the frames of outgoing datagrams with pymavlink's MAVLink 2 signing (as PX4 with signing enabled).
+
+    Costs one pymavlink decode and pack per frame: fine for tests, not for 64 vehicles at PX4 rates."""
+
+    def __init__(self, key: bytes) -> None:
+        self._decoder, self._mav = mavlink.MAVLink(None), _signing_mav(key)
+        self._mav.signing.sign_outgoing = True
+
+    def sign(self, datagram: bytes) -> bytes:
+        out, i, mav = bytearray(), 0, self._mav
+        while i < len(datagram):  # our own unsigned MAVLink 2 frames, back to back
+            size = 12 + datagram[i + 1]
+            msg = self._decoder.decode(bytearray(datagram[i:i + size]))
+            mav.srcSystem, mav.srcComponent, mav.seq = msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()
+            out += msg.pack(mav)
+            i += size
+        return bytes(out)
+
+
+class Parser:
+    """Incoming bytes -> pymavlink messages. Unsigned MAVLink 2 frames of the hot ids (setpoints, heartbeats) in
+    datagrams are decoded here directly (CRC checked); everything else goes through pymavlink's parser, which also
+    takes a stream (TCP, serial) and, with a signing key, verifies signatures and drops unsigned frames."""
+
+    def __init__(self, signing_key: bytes | None = None, stream: bool = False) -> None:
+        self._slow = _signing_mav(signing_key) if signing_key is not None else mavlink.MAVLink(None)
         self._slow.robust_parsing = True
+        self._fast = signing_key is None and not stream
+
+    @property
+    def rejected(self) -> int:
+        """Frames refused for a missing or bad signature."""
+        return self._slow.signing.reject_count
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        if not self._fast:
+            return [m for m in self._slow.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
         out: list[mavlink.MAVLink_message] = []
         i, end = 0, len(data)
         while i < end:

@@ -202,10 +202,15 @@ class FleetLink:
                 break
             remaining = deadline - loop.time()
             if remaining <= 0:
+                refused = self._relay.last_rejection if self._relay is not None else {}
+                why = "; ".join(
+                    f"{v.spec.system_id}: {refused[v.spec.system_id]}" for v in missing if v.spec.system_id in refused
+                )
                 raise LinkError(
                     f"{_plural('vehicle', [v.spec.system_id for v in missing])} not found on "
                     + ", ".join(v.url.mavsdk_url for v in missing)
                     + f" within {timeout_s:g} s"
+                    + (f" (refused: {why})" if why else "")
                 )
             self._systems_changed.clear()
             try:

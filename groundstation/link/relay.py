@@ -87,6 +87,7 @@ class Relay:
         self._reports: dict[tuple[str, int, str], int] = {}
         self._overflow = 0
         self.counters: collections.Counter[str] = collections.Counter()
+        self.last_rejection: dict[int, str] = {}  # system id -> why its latest frame was refused
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._thread = threading.Thread(target=self._run, name="mavlink-relay", daemon=True)
@@ -210,6 +211,7 @@ class Relay:
 
     def _reject(self, kind: str, system_id: int, peer: Peer, endpoint: Endpoint, why: str) -> None:
         self.counters[kind] += 1
+        self.last_rejection[system_id] = f"{_WHAT[kind].rstrip(':')} from {peer.name}: {why}"
         key = (kind, system_id, peer.name)
         count = self._reports.get(key)
         if count is not None:
