@@ -182,6 +182,7 @@ def config_to_args(config: SwarmConfig) -> list[str]:
     args += ["--response", config.response_arg()]
     if config.estimate_errors is not None:
         args.append("--estimate-errors" if config.estimate_errors else "--no-estimate-errors")
+    args += ["--link", config.link]  # a signing key goes in the environment (SwarmProcess), never on a command line
     return args
 
 
@@ -192,6 +193,8 @@ class SwarmProcess(SwarmHandle):
         self.config = config or SwarmConfig(**overrides)
         cmd = [sys.executable, "-m", "sim_stub", *config_to_args(self.config), "--control-port", "0"]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        if self.config.signing_key is not None:
+            env["SIM_STUB_SIGNING_KEY"] = self.config.signing_key.hex()
         self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True, env=env)
         self.ready_lines: list[str] = []

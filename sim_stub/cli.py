@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import signal
 import sys
+from pathlib import Path
 
 import click
 
-from sim_stub import px4
+from sim_stub import links, px4
 from sim_stub.control import serve
 from sim_stub.geo import Geodetic
 from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
@@ -65,6 +67,26 @@ def _response(value: str) -> str | dict[int, str]:
     return spec[0] if list(spec) == [0] else spec
 
 
+def _signing_key(path: str | None) -> bytes | None:
+    """32 bytes from --signing-key-file (64 hex digits) or the SIM_STUB_SIGNING_KEY environment variable."""
+    text = os.environ.get("SIM_STUB_SIGNING_KEY")
+    if path is not None:
+        try:
+            text = Path(path).read_text(encoding="ascii", errors="replace")
+        except OSError as exc:
+            raise click.BadParameter(f"cannot read it: {exc.strerror}", param_hint="--signing-key-file") from None
+    if text is None:
+        return None
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise click.BadParameter("expected 64 hexadecimal digits (a 32-byte key)",
+                                 param_hint="--signing-key-file or SIM_STUB_SIGNING_KEY")
+    return key
+
+
 def _fault(value: str) -> FaultSpec:
     """'SYSID|all:NAME[:key=value,...]'."""
     parts = value.split(":", 2)
@@ -117,12 +139,19 @@ def _fault(value: str) -> FaultSpec:
 @click.option("--control-port", type=click.IntRange(0, 65535), default=None,
               help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
 @click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter and estimate errors")
+@click.option("--link", type=click.Choice(links.KINDS), default="udp", show_default=True,
+              help="udp: a port per vehicle; udp-shared: every vehicle on --vehicle-base-port; tcp-server: listen "
+                   "on --vehicle-base-port; tcp-client: connect to --gcs-base-port; pty: a pseudo-terminal (printed)")
+@click.option("--signing-key-file", type=click.Path(dir_okay=False),
+              help="MAVLink 2 signing key (64 hex digits; or env SIM_STUB_SIGNING_KEY): sign everything, refuse "
+                   "unsigned frames")
 @click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
 def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
          rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
          params: tuple[str, ...], faults: tuple[str, ...],
          loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
-         truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool) -> None:
+         truth_log_hz: float, control_port: int | None, seed: int | None, link: str, signing_key_file: str | None,
+         quiet: bool) -> None:
     """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
     if sysid_offset + vehicles > 250:
         raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
@@ -137,7 +166,7 @@ def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset
         system_id_offset=sysid_offset, home=_home(home), layout_ne_m=layout_ne, line_spacing_m=spacing,
         profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_param(p) for p in params),
         faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed, response=_response(response),
-        estimate_errors=estimate_errors)
+        estimate_errors=estimate_errors, link=link, signing_key=_signing_key(signing_key_file))
     on_event = None if quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     try:
         engine = SwarmEngine(config, on_event)
@@ -165,8 +194,9 @@ async def _serve(engine: SwarmEngine, control_port: int | None) -> None:
                 raise PortInUseError(control_port, "control") from exc
         cfg = engine.config
         for i, v in enumerate(engine.vehicles):
-            print(f"vehicle {i} ready: system id {v.system_id}, udp 127.0.0.1:{cfg.vehicle_base_port + i}"
-                  f" -> 127.0.0.1:{cfg.gcs_base_port + i}", flush=True)
+            where = (engine.shared.path if engine.shared is not None else
+                     f"udp 127.0.0.1:{cfg.vehicle_base_port + i} -> 127.0.0.1:{cfg.gcs_base_port + i}")
+            print(f"vehicle {i} ready: system id {v.system_id}, {where}", flush=True)
         if server is not None:
             print(f"control 127.0.0.1:{server.sockets[0].getsockname()[1]}", flush=True)
         await engine.run()
