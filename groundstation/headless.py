@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import random
 import select
 import signal
@@ -107,10 +108,16 @@ def sim_command(
 
 
 @contextmanager
-def sim_subprocess(cmd: list[str], vehicles: int) -> Iterator[subprocess.Popen[str]]:
-    """Start the emulator, wait until every vehicle is ready, and always stop it (SIGINT, then kill)."""
+def sim_subprocess(
+    cmd: list[str], vehicles: int, signing_key: bytes | None = None
+) -> Iterator[subprocess.Popen[str]]:
+    """Start the emulator, wait until every vehicle is ready, and always stop it (SIGINT, then kill).
+
+    A signing key goes to the emulator in its environment, never on its command line (``ps`` shows that)."""
+    env = None if signing_key is None else {**os.environ, "SIM_STUB_SIGNING_KEY": signing_key.hex()}
     proc = subprocess.Popen(
         cmd,
+        env=env,
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -269,7 +276,8 @@ def run_fly(
             base = free_udp_block(n)
             mission = with_gcs_ports(mission, base)
         vehicle_base = free_udp_block(n, avoid=set(range(base, base + n)))
-        with sim_subprocess(sim_command(mission, base, vehicle_base, sim_truth_log), n):
+        key = mission.signing.key_bytes() if mission.signing is not None else None
+        with sim_subprocess(sim_command(mission, base, vehicle_base, sim_truth_log), n, key):
             code, summary = asyncio.run(fly_mission(mission, log_path=log_path, progress=err))
     if json_out:
         print(json.dumps(summary), file=out)

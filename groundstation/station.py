@@ -109,8 +109,9 @@ class Station:
     # -- lifecycle -----------------------------------------------------------------------------------------
 
     async def __aenter__(self) -> Self:
+        signing = {} if self.mission.signing is None else {"signing_key": self.mission.signing.key_bytes()}
         self._link = self._link_factory(
-            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record
+            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record, **signing
         )
         await self._link.__aenter__()
         if self._log_path is not None:

@@ -52,18 +52,18 @@ def check_mission(mission: Mission) -> list[Issue]:
 
 def _fleet(mission: Mission) -> Iterator[Issue]:
     ids: dict[int, int] = {}
-    endpoints: dict[str, int] = {}
+    endpoints: dict[str, tuple[int, str]] = {}
     for i, vehicle in enumerate(mission.fleet):
         if vehicle.system_id in ids:
             yield Issue(("fleet", i, "system_id"), f"system id {vehicle.system_id} is also fleet[{ids[vehicle.system_id]}]'s",
                         "a different system id per vehicle")
         ids.setdefault(vehicle.system_id, i)
-        url = parse_connection(vehicle.connection)
-        endpoint = f"udp port {url.listen_port}" if url.listen_port is not None else url.mavsdk_url
-        if endpoint in endpoints:
-            yield Issue(("fleet", i, "connection"), f"{endpoint} is also fleet[{endpoints[endpoint]}]'s",
-                        "a different port per vehicle")
-        endpoints.setdefault(endpoint, i)
+        url = parse_connection(vehicle.connection)  # vehicles sharing a connection share a radio: same spelling
+        endpoint = f"{url.kind} port {url.port}" if url.kind in ("udpin", "tcpin") else url.mavsdk_url
+        first, spelling = endpoints.setdefault(endpoint, (i, url.mavsdk_url))
+        if spelling != url.mavsdk_url:
+            yield Issue(("fleet", i, "connection"), f"{endpoint} is also fleet[{first}]'s, as {spelling}",
+                        "the same connection for vehicles sharing a port, else a different port")
     leaders = len(mission.leader_indices)
     if leaders < 3:
         yield Issue(("fleet",), f"{leaders} leader(s); a planar formation needs at least 3 that span the plane",

@@ -12,10 +12,12 @@ a ``kind``.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import (
     BaseModel,
+    SecretStr,
     BeforeValidator,
     ConfigDict,
     Discriminator,
@@ -79,7 +81,8 @@ class Vehicle(StrictModel):
     """MAVLink system id of the vehicle (PX4 SITL instance i has i + 1)."""
     connection: str
     """Where to reach it: ``udpin://127.0.0.1:14540`` (also ``udpin:127.0.0.1:14540``, ``udpout://host:port``,
-    ``tcpout://host:port``, ``serial:///dev/ttyUSB0:57600``); stored in the MAVSDK 4 spelling."""
+    ``tcpin://ip:port``, ``tcpout://host:port``, ``serial:///dev/ttyUSB0:57600``); vehicles on one radio or
+    router give the same connection (told apart by system id); stored in the MAVSDK 4 spelling."""
     role: Role = Role.FOLLOWER
     """``leader`` (follows the mission's reference directly) or ``follower`` (kept in shape by the stress matrix)."""
 
@@ -225,6 +228,44 @@ class Geofence(StrictModel):
         if (self.polygon_ned_m is None) == (self.circle_radius_m is None):
             raise PydanticCustomError("geofence_kind", "give one fence", {"expected": "polygon_ned_m or circle_radius_m"})
         return self
+
+
+class Signing(StrictModel):
+    """MAVLink 2 message signing on every link: the station signs what it sends and refuses unsigned frames; the
+    vehicles must hold the same key. Give exactly one of ``key`` and ``key_file``; the key is never logged."""
+
+    key: SecretStr | None = None
+    """The 32-byte key as 64 hexadecimal digits (prefer ``key_file``: a mission file is easily shared)."""
+    key_file: str | None = None
+    """A file holding the key as 64 hexadecimal digits (a path relative to the working directory)."""
+
+    @model_validator(mode="after")
+    def _one_valid_key(self) -> Signing:
+        if (self.key is None) == (self.key_file is None):
+            raise PydanticCustomError("signing", "give exactly one of key and key_file")
+        self.key_bytes()
+        return self
+
+    def key_bytes(self) -> bytes:
+        """The 32-byte key (read from ``key_file`` each time); PydanticCustomError saying what is wrong."""
+        if self.key_file is not None:
+            try:
+                text = Path(self.key_file).read_text(encoding="ascii", errors="replace")
+            except OSError as exc:
+                raise PydanticCustomError(
+                    "signing", "cannot read key_file {path}: {reason}", {"path": self.key_file, "reason": exc.strerror}
+                ) from None
+            where = f"key_file {self.key_file}"
+        else:
+            assert self.key is not None
+            text, where = self.key.get_secret_value(), "key"
+        try:
+            key = bytes.fromhex(text.strip())
+        except ValueError:
+            key = b""
+        if len(key) != 32:  # the message never contains the key itself
+            raise PydanticCustomError("signing", "{where}: expected 64 hexadecimal digits", {"where": where})
+        return key
 
 
 class SimSetup(StrictModel):
@@ -394,6 +435,8 @@ class Mission(StrictModel):
     """Vertical cylinders to avoid."""
     geofence: Geofence | None = None
     """Horizontal fence the whole planned path must stay inside; default: none."""
+    signing: Signing | None = None
+    """MAVLink 2 signing of every link (``key_file`` or ``key``); default: unsigned links."""
     sim: SimSetup = SimSetup()
     """Emulator set-up used by ``--sim``."""
     simulation: Simulation = Simulation()
