@@ -628,6 +628,10 @@ class FleetLink:
         ``unsigned``, ``misaddressed``), since the link opened."""
         return dict(self._relay.counters) if self._relay is not None else {}
 
+    def relay_cpu_time_s(self) -> float:
+        """CPU time the relay thread used since the link opened, seconds."""
+        return self._relay.cpu_time_s() if self._relay is not None else 0.0
+
     def _relay_event(self, text: str, level: str, system_id: int | None) -> None:
         """A relay report becomes an event; called on the relay's thread."""
         if self._loop is not None:

@@ -66,7 +66,7 @@ class FrameReader:
                 self.skipped_bytes += nxt - i
                 i = nxt
                 continue
-            if end - i < 8:
+            if end - i < (10 if magic == _V2 else 6):  # the header is not all here yet
                 break
             length = buf[i + 1]
             if magic == _V2:

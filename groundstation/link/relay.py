@@ -122,6 +122,12 @@ class Relay:
         peer = self._routes[system_id].peer
         return None if peer is None else peer.name
 
+    def cpu_time_s(self) -> float:
+        """CPU time the relay thread has used so far, seconds (0 before it started)."""
+        if self._thread.ident is None or not self._thread.is_alive():
+            return 0.0
+        return time.clock_gettime(time.pthread_getcpuclockid(self._thread.ident))
+
     def close(self) -> None:
         """Stop the thread, close every socket and device."""
         self._stop.set()
@@ -144,7 +150,12 @@ class Relay:
         next_tick_s = next_report_s = 0.0
         while not self._stop.is_set():
             for key, _ in self._selector.select(TICK_S):
-                key.data()
+                try:
+                    key.data()
+                except Exception as exc:  # noqa: BLE001 - a bug here must not cut every vehicle off: report it
+                    self.counters["relay_errors"] += 1
+                    if self.counters["relay_errors"] == 1:
+                        self._event(f"relay error (reported once, relaying goes on): {exc!r}", "error", None)
             now_s = time.monotonic()
             if now_s >= next_tick_s:
                 next_tick_s = now_s + TICK_S
@@ -156,6 +167,7 @@ class Relay:
 
     def _from_field(self, endpoint: Endpoint, peer: Peer, frames: list[Frame]) -> None:
         """Frames from a field peer: forward each vehicle's own, reject the rest."""
+        self.counters["field_reads"] += 1
         forward: dict[_Route, list[bytes]] = {}
         for frame in frames:
             route = self._routes.get(frame.system_id)
