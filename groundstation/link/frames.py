@@ -43,7 +43,7 @@ class FrameReader:
     def datagram(self, data: bytes) -> list[Frame]:
         """The frames of one UDP datagram (a frame never spans datagrams)."""
         self._buf = bytearray(data)
-        frames = self._split()
+        frames = self._split(whole=True)
         self.skipped_bytes += len(self._buf)
         self._buf.clear()
         return frames
@@ -51,13 +51,14 @@ class FrameReader:
     def stream(self, data: bytes) -> list[Frame]:
         """The frames completed by these bytes of a stream (TCP, serial); an incomplete tail is kept."""
         self._buf += data
-        frames = self._split()
+        frames = self._split(whole=False)
         if len(self._buf) > _MAX_BUFFER:
             self.skipped_bytes += len(self._buf)
             self._buf.clear()
         return frames
 
-    def _split(self) -> list[Frame]:
+    def _split(self, whole: bool) -> list[Frame]:
+        """Frames in the buffer; ``whole``: nothing more will come, so a frame cut short was never one."""
         buf, out, i, end = self._buf, [], 0, len(self._buf)
         while i < end:
             magic = buf[i]
@@ -66,7 +67,11 @@ class FrameReader:
                 self.skipped_bytes += nxt - i
                 i = nxt
                 continue
-            if end - i < (10 if magic == _V2 else 6):  # the header is not all here yet
+            if end - i < (10 if magic == _V2 else 6):  # the header is not all here (yet)
+                if whole:
+                    self.skipped_bytes += 1
+                    i += 1
+                    continue
                 break
             length = buf[i + 1]
             if magic == _V2:
@@ -78,6 +83,10 @@ class FrameReader:
                 signed, size = False, 8 + length
                 crc_end, sysid, compid, msg_id = i + 6 + length, buf[i + 3], buf[i + 4], buf[i + 5]
             if end - i < size:
+                if whole:
+                    self.skipped_bytes += 1
+                    i += 1
+                    continue
                 break
             cls = mavlink.mavlink_map.get(msg_id)
             if cls is None or _crc16(bytes(buf[i + 1:crc_end]) + bytes((cls.crc_extra,))) != (
