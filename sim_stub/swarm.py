@@ -312,6 +312,10 @@ class SwarmEngine:
 
     def receive(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
         """A datagram arrived at vehicle i's port (from a ground station)."""
+        self._through_faults(i, self._deliver, i, data, addr)
+
+    def _through_faults(self, i: int, deliver: Callable[..., None], *args: object) -> None:
+        """deliver(*args) for vehicle i as its uplink faults allow: dropped while down or lost, else delayed."""
         faults = self.link[i]
         if faults.down or self._reboot_until[i] is not None:
             return
@@ -319,9 +323,9 @@ class SwarmEngine:
             return
         delay = self._delay_s(faults)
         if delay > 0:
-            asyncio.get_running_loop().call_later(delay, self._deliver, i, data, addr)
+            asyncio.get_running_loop().call_later(delay, deliver, *args)
         else:
-            self._deliver(i, data, addr)
+            deliver(*args)
 
     def _deliver(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
         if self._reboot_until[i] is not None:
@@ -347,16 +351,7 @@ class SwarmEngine:
             for i in everyone if target == 0 else [index] if 0 <= index < len(self.vehicles) else []:
                 groups.setdefault(i, []).append(msg)
         for i, group in groups.items():
-            faults = self.link[i]
-            if faults.down or self._reboot_until[i] is not None:
-                continue
-            if faults.loss_up_pct and self._rng.random() * 100 < faults.loss_up_pct:
-                continue
-            delay = self._delay_s(faults)
-            if delay > 0:
-                asyncio.get_running_loop().call_later(delay, self._handle, i, group)
-            else:
-                self._handle(i, group)
+            self._through_faults(i, self._handle, i, group)
 
     def _handle(self, i: int, messages: list[mavlink.MAVLink_message]) -> None:
         if self._reboot_until[i] is not None:

@@ -58,14 +58,17 @@ class _Route:
     def to_mavsdk(self, frames: list[bytes]) -> None:
         if self.mavsdk_addr is None:
             return  # MAVSDK has not sent its first heartbeat to us yet
-        chunk = b""
+        chunks, chunk = [], b""
         for frame in frames:
             if len(chunk) + len(frame) > MAX_DATAGRAM_BYTES:
-                self.private.sendto(chunk, self.mavsdk_addr)
+                chunks.append(chunk)
                 chunk = b""
             chunk += frame
-        if chunk:
-            self.private.sendto(chunk, self.mavsdk_addr)
+        for data in [*chunks, chunk] if chunk else chunks:
+            try:
+                self.private.sendto(data, self.mavsdk_addr)
+            except OSError:  # MAVSDK's receive buffer is full: UDP semantics, the next update follows
+                pass
 
 
 class Relay:
