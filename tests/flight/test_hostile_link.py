@@ -84,14 +84,6 @@ async def test_spoofer_stranger_and_port_thief_are_refused_and_the_formation_fli
         finally:
             for sender in (spoofer, stranger):
                 sender.close()
-    assert result.ok, result
-    assert spoofer.received == 0 and stranger.received == 0  # no setpoint, command or heartbeat leaked
-    assert counters["spoofer"] > 100 and counters["stranger"] > 100
-    texts = [e.text for e in events]
-    assert any(f"rejected a spoofer: system 1 from {spoofer.name_on_the_wire}" in t and e.level == "warning"
-               for t, e in zip(texts, events)), texts
-    assert any(f"rejected a stranger: system 77 from {stranger.name_on_the_wire}" in t for t in texts), texts
-    assert any(f"still rejecting a spoofer: system 1 from {spoofer.name_on_the_wire}" in t for t in texts), texts
     # by truth: vehicle 1 was never commanded down, the station's view of it was its own, separation held
     flying = [s for s in flight.samples if s.flying[0] and s.snap.formation_active]
     assert flying, "no formation flight recorded"
@@ -100,3 +92,11 @@ async def test_spoofer_stranger_and_port_thief_are_refused_and_the_formation_fli
         seen = s.snap.vehicles[0].pos_ned_m
         assert seen is not None and np.linalg.norm(np.array(seen) - s.truth[0].pos_ned_m) < 2.0, (seen, s.truth[0])
     assert flight.min_pair_distance_m() >= plan.limits.min_separation_m
+    assert result.ok, result
+    assert spoofer.received == 0 and stranger.received == 0  # no setpoint, command or heartbeat leaked
+    assert counters["spoofer"] > 100 and counters["stranger"] > 100
+    texts = [e.text for e in events]
+    assert any(f"rejected a spoofer: system 1 from {spoofer.name_on_the_wire}" in t and e.level == "warning"
+               for t, e in zip(texts, events)), texts
+    assert any(f"rejected a stranger: system 77 from {stranger.name_on_the_wire}" in t for t in texts), texts
+    assert any(f"still rejecting a spoofer: system 1 from {spoofer.name_on_the_wire}" in t for t in texts), texts
