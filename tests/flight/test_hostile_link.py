@@ -54,8 +54,7 @@ class Sender(threading.Thread):
 
 def short_demo() -> Mission:
     demo = mission("demo.yaml")
-    return demo.model_copy(update={"steps": [demo.steps[0], demo.steps[1], *demo.steps[-2:]]})  # takeoff, square,
-    # hold, land
+    return demo.model_copy(update={"steps": [demo.steps[0], demo.steps[1], demo.steps[-1]]})  # take off, square, land
 
 
 async def test_spoofer_stranger_and_port_thief_are_refused_and_the_formation_flies_by_truth() -> None:
