@@ -26,7 +26,7 @@ from typing import Any, TextIO
 
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.link.urls import parse_connection
-from groundstation.mission.schema import Mission
+from groundstation.mission.schema import Mission, Signing
 from groundstation.state import Event, StationSnapshot
 from groundstation.station import Station
 
@@ -109,12 +109,13 @@ def sim_command(
 
 @contextmanager
 def sim_subprocess(
-    cmd: list[str], vehicles: int, signing_key: bytes | None = None
+    cmd: list[str], vehicles: int, signing: Signing | None = None
 ) -> Iterator[subprocess.Popen[str]]:
     """Start the emulator, wait until every vehicle is ready, and always stop it (SIGINT, then kill).
 
-    A signing key goes to the emulator in its environment, never on its command line (``ps`` shows that)."""
-    env = None if signing_key is None else {**os.environ, "SIM_STUB_SIGNING_KEY": signing_key.hex()}
+    The mission's signing key goes to the emulator in its environment, never on its command line (``ps`` shows
+    that)."""
+    env = None if signing is None else {**os.environ, "SIM_STUB_SIGNING_KEY": signing.key_bytes().hex()}
     proc = subprocess.Popen(
         cmd,
         env=env,
@@ -276,8 +277,7 @@ def run_fly(
             base = free_udp_block(n)
             mission = with_gcs_ports(mission, base)
         vehicle_base = free_udp_block(n, avoid=set(range(base, base + n)))
-        key = mission.signing.key_bytes() if mission.signing is not None else None
-        with sim_subprocess(sim_command(mission, base, vehicle_base, sim_truth_log), n, key):
+        with sim_subprocess(sim_command(mission, base, vehicle_base, sim_truth_log), n, mission.signing):
             code, summary = asyncio.run(fly_mission(mission, log_path=log_path, progress=err))
     if json_out:
         print(json.dumps(summary), file=out)

@@ -218,7 +218,8 @@ class Lockstep:
             raise GroundStationError(f"physics at {physics_hz:g} Hz is slower than the station loop")
         self.seed = seed
         self.physics_hz = float(physics_hz)
-        self.mission = with_gcs_ports(mission, GCS_BASE_PORT)
+        # the lockstep wire never leaves the process: no signing (the relay's signing is tested on the real link)
+        self.mission = with_gcs_ports(mission, GCS_BASE_PORT).model_copy(update={"signing": None})
         start: list[FaultSpec] = []
         self._timed: list[LockstepFault] = []
         for fault in faults:

@@ -21,7 +21,7 @@ def emulated(mission: Mission) -> Iterator[Mission]:
     gcs_base = free_udp_block(n)
     vehicle_base = free_udp_block(n, avoid=set(range(gcs_base, gcs_base + n)))
     mission = with_gcs_ports(mission, gcs_base)
-    with sim_subprocess(sim_command(mission, gcs_base, vehicle_base, None), n):
+    with sim_subprocess(sim_command(mission, gcs_base, vehicle_base, None), n, mission.signing):
         yield mission
 
 
