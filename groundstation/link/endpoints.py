@@ -106,7 +106,10 @@ class Endpoint:
     def _forget(self, f: socket.socket | int) -> None:
         self._files.remove(f)
         self._selector.unregister(f)
-        f.close() if isinstance(f, socket.socket) else os.close(f)
+        if isinstance(f, int):
+            os.close(f)
+        else:
+            f.close()
 
 
 class UdpIn(Endpoint):

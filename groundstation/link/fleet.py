@@ -28,6 +28,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
+from groundstation.link.relay import Relay
 from groundstation.link.telemetry import (
     NO_HEALTH_REPORT,
     VehicleCache,
@@ -35,7 +36,6 @@ from groundstation.link.telemetry import (
     convert_positions,
     start_streams,
 )
-from groundstation.link.relay import Relay
 from groundstation.link.urls import ConnectionUrl, parse_connection
 from groundstation.state import Event
 

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from groundstation.errors import LinkError
 from groundstation.link.endpoints import KINDS, Endpoint, Peer
 from groundstation.link.frames import Frame, FrameReader, Signing, decode
 from groundstation.link.urls import ConnectionUrl
@@ -119,11 +118,6 @@ class Relay:
     def mavsdk_url(self, system_id: int) -> str:
         """Where MAVSDK reaches this vehicle: the relay's private port for it."""
         return f"udpout://127.0.0.1:{self._routes[system_id].private.getsockname()[1]}"
-
-    def bound_peer(self, system_id: int) -> str | None:
-        """The peer this vehicle's id is bound to (``udp 10.0.0.5:14580``, ...), None before it spoke."""
-        peer = self._routes[system_id].peer
-        return None if peer is None else peer.name
 
     def cpu_time_s(self) -> float:
         """CPU time the relay thread has used so far, seconds (0 before it started)."""

@@ -17,11 +17,11 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import (
     BaseModel,
-    SecretStr,
     BeforeValidator,
     ConfigDict,
     Discriminator,
     Field,
+    SecretStr,
     Tag,
     field_validator,
     model_validator,
