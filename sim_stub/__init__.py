@@ -12,6 +12,8 @@ Test API::
 
     Swarm(..., response="px4")             # PX4's measured velocity response (+ estimate errors); "fast" = a
     Swarm(..., response={0: "px4", 3: "fast"})   # responsive lag; per system id, 0 = the others (README.md)
+    Swarm(..., link="udp-shared", signing_key=key)   # every vehicle on one link (also tcp-server, tcp-client,
+                                                     # pty: Swarm.link_path), MAVLink 2 signing (README.md)
 """
 
 from sim_stub.api import Swarm, SwarmHandle, SwarmProcess, config_to_args
