@@ -1,8 +1,9 @@
-"""The fleet link: one MAVSDK 4 instance talking to every vehicle of the swarm.
+"""The fleet link: one MAVSDK 4 instance talking to every vehicle of the swarm, through the station's relay.
 
-One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle (PX4 SITL convention:
-vehicle i has system id i+1 and sends from UDP 14580+i to the station's 14540+i). Vehicles are matched by
-system id, never by discovery order; other systems are ignored. Telemetry is cached (latest value only, see
+One ``Mavsdk`` configured as a GROUND_STATION with one connection per vehicle, to that vehicle's private port on
+the relay (``relay.py``), which owns the field connections (PX4 SITL convention: vehicle i has system id i+1 and
+sends from UDP 14580+i to the station's 14540+i; several vehicles may share one connection). Vehicles are matched
+by system id, never by discovery order; the relay rejects other systems and spoofers. Telemetry is cached (latest value only, see
 ``telemetry.py``), actions are confirmed from telemetry where an ACK proves nothing (mode changes), and every
 MAVSDK error is translated here into :mod:`groundstation.errors` types.
 """
@@ -27,6 +28,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
+from groundstation.link.relay import Relay
 from groundstation.link.telemetry import (
     NO_HEALTH_REPORT,
     VehicleCache,
@@ -34,7 +36,7 @@ from groundstation.link.telemetry import (
     convert_positions,
     start_streams,
 )
-from groundstation.link.urls import ConnectionUrl, check_port_free, parse_connection
+from groundstation.link.urls import ConnectionUrl, parse_connection
 from groundstation.state import Event
 
 # armed state and mode arrive only in the 1 Hz HEARTBEAT: confirming them waits for ~6 heartbeats, so that a
@@ -63,7 +65,7 @@ class VehicleLinkSpec:
     """One expected vehicle: its MAVLink system id and where it talks to the station."""
 
     system_id: int
-    connection: str  # "udpin://127.0.0.1:14540" (MAVSDK 4) or pymavlink-style "udpin:127.0.0.1:14540"
+    connection: str  # "udpin://127.0.0.1:14540" (MAVSDK 4) or pymavlink-style "udpin:127.0.0.1:14540"; see urls.py
 
 
 @dataclass(frozen=True)
@@ -101,24 +103,26 @@ class FleetLink:
         clock: Callable[[], float] = time.monotonic,
         on_event: Callable[[Event], None] | None = None,
         telemetry_rate_hz: float = 20.0,
+        signing_key: bytes | None = None,
     ) -> None:
+        """``signing_key``: 32 bytes; when given, the relay signs what it sends and refuses unsigned frames."""
         if not specs:
             raise LinkError("no vehicles given")
         self._vehicles: dict[int, _Vehicle] = {}
-        ports: dict[int, int] = {}
+        ports: dict[tuple[str, int], tuple[int, str]] = {}
         for spec in specs:
             if spec.system_id in self._vehicles:
                 raise LinkError(f"vehicle {spec.system_id} is listed twice")
             if not 0 < spec.system_id < 256:
                 raise LinkError(f"vehicle system id {spec.system_id} is not in 1..255")
             url = parse_connection(spec.connection)
-            if url.listen_port is not None:
-                if url.listen_port in ports:
+            if url.kind in ("udpin", "tcpin"):  # one port, one spelling: vehicles sharing it share one endpoint
+                other_id, other_url = ports.setdefault((url.kind, url.port), (spec.system_id, url.mavsdk_url))
+                if other_url != url.mavsdk_url:
                     raise LinkError(
-                        f"vehicles {ports[url.listen_port]} and {spec.system_id} both listen on UDP port "
-                        f"{url.listen_port}; give each vehicle its own port"
+                        f"vehicles {other_id} and {spec.system_id} listen on port {url.port} as {other_url} and "
+                        f"{url.mavsdk_url}; vehicles sharing a port must give the same connection"
                     )
-                ports[url.listen_port] = spec.system_id
             self._vehicles[spec.system_id] = _Vehicle(spec, url, VehicleCache(spec.system_id, clock))
         self._first_id = specs[0].system_id
         self._origin = origin
@@ -129,7 +133,8 @@ class FleetLink:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._systems_changed = asyncio.Event()
-        self._ignored_ids: set[int] = set()
+        self._signing_key = signing_key
+        self._relay: Relay | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------------------
 
@@ -142,14 +147,19 @@ class FleetLink:
         _log_links.append(self)
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
+            self._relay = Relay(
+                {sid: v.url for sid, v in self._vehicles.items()},
+                signing_key=self._signing_key,
+                on_event=self._relay_event,
+            )
+            self._relay.open()
             for vehicle in self._vehicles.values():
-                check_port_free(vehicle.url)
-            for vehicle in self._vehicles.values():
+                private_url = self._relay.mavsdk_url(vehicle.spec.system_id)
                 try:
-                    await self._mavsdk.add_any_connection(vehicle.url.mavsdk_url)
+                    await self._mavsdk.add_any_connection(private_url)
                 except MavsdkConnectionError as exc:
                     raise LinkError(
-                        f"vehicle {vehicle.spec.system_id}: cannot open {vehicle.url.mavsdk_url}: {exc}"
+                        f"vehicle {vehicle.spec.system_id}: cannot open the relay's {private_url}: {exc}"
                     ) from exc
             self._tasks.append(asyncio.create_task(self._watch_new_systems(), name="fleet-discovery"))
         except BaseException:
@@ -172,6 +182,9 @@ class FleetLink:
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None
+        if self._relay is not None:
+            self._relay.close()
+            self._relay = None
         if self in _log_links:
             _log_links.remove(self)
             if not _log_links:
@@ -192,10 +205,15 @@ class FleetLink:
                 break
             remaining = deadline - loop.time()
             if remaining <= 0:
+                refused = self._relay.last_rejection if self._relay is not None else {}
+                why = "; ".join(
+                    f"{v.spec.system_id}: {refused[v.spec.system_id]}" for v in missing if v.spec.system_id in refused
+                )
                 raise LinkError(
                     f"{_plural('vehicle', [v.spec.system_id for v in missing])} not found on "
                     + ", ".join(v.url.mavsdk_url for v in missing)
                     + f" within {timeout_s:g} s"
+                    + (f" (refused: {why})" if why else "")
                 )
             self._systems_changed.clear()
             try:
@@ -530,10 +548,7 @@ class FleetLink:
         for system in await self._mavsdk.get_systems():
             system_id = await system.get_system_id()
             vehicle = self._vehicles.get(system_id)
-            if vehicle is None:
-                if system_id not in self._ignored_ids:
-                    self._ignored_ids.add(system_id)
-                    self._emit("link", f"ignoring system {system_id}: not in the fleet", system_id, "info")
+            if vehicle is None:  # the relay forwards only fleet ids; a safety net all the same
                 continue
             if vehicle.plugins is not None or not (
                 await system.is_connected() and await system.has_autopilot()
@@ -610,6 +625,23 @@ class FleetLink:
             else "info"
         )
         self._emit("statustext", item.text, cache.system_id, level)
+
+    def relay_counters(self) -> dict[str, int]:
+        """Messages the relay forwarded (``to_station``, ``to_vehicles``) and rejected (``spoofer``, ``stranger``,
+        ``unsigned``, ``misaddressed``), since the link opened."""
+        return dict(self._relay.counters) if self._relay is not None else {}
+
+    def relay_cpu_time_s(self) -> float:
+        """CPU time the relay thread used since the link opened, seconds."""
+        return self._relay.cpu_time_s() if self._relay is not None else 0.0
+
+    def _relay_event(self, text: str, level: str, system_id: int | None) -> None:
+        """A relay report becomes an event; called on the relay's thread."""
+        if self._loop is not None:
+            try:
+                self._loop.call_soon_threadsafe(self._emit, "link", text, system_id, level)
+            except RuntimeError:  # the loop is already closed
+                pass
 
     def _log_to_events(self, level: LogLevel, message: str) -> None:
         """A MAVSDK WARN/ERROR line becomes an event; called on MAVSDK's threads."""
