@@ -16,7 +16,6 @@ import argparse
 import asyncio
 import json
 import socket
-import subprocess
 import sys
 import time
 
@@ -122,13 +121,13 @@ async def load_and_flood(vehicles: int, seconds: float, flood_hz: float) -> dict
             await fleet.connect(timeout_s=20)
             await asyncio.sleep(1.0)
             load = await _measure(fleet, seconds)
-            flooder = subprocess.Popen([sys.executable, "-c", FLOODER, str(gcs), str(flood_hz)])
+            flooder = await asyncio.create_subprocess_exec(sys.executable, "-c", FLOODER, str(gcs), str(flood_hz))
             try:
                 await asyncio.sleep(0.5)
                 flood = await _measure(fleet, seconds)
             finally:
                 flooder.terminate()
-                flooder.wait()
+                await flooder.wait()
     return {"load": load, "flood": flood}
 
 
