@@ -31,7 +31,36 @@ from groundstation.errors import LinkError
 from groundstation.link.urls import parse_connection
 from groundstation.state import Role
 
-PointNE = tuple[float, float]
+MAX_DISTANCE_M = 20_000.0
+"""Largest |north| or |east| of any position, and largest distance or radius, metres."""
+MAX_DURATION_S = 3600.0
+"""Longest hold, transition or simulated time, seconds."""
+MAX_ALTITUDE_M = 500.0
+"""Highest altitude limit above the origin, metres."""
+MAX_VEHICLES = 32
+MAX_OBSTACLES = 64
+MAX_STEPS = 100
+MAX_POINTS = 200
+"""Most waypoints in one goto, vertices in a geofence polygon."""
+PX4_MAX_SPEED_MPS = 20.0
+"""Largest horizontal speed PX4 flies (the upper end of MPC_XY_VEL_MAX), m/s: ``check`` refuses a faster plan
+unless the mission is ``offline_only``."""
+MAX_NAME_CHARS = 64
+
+
+def _not_bool(value: Any) -> Any:
+    """YAML's true/false is not a number (pydantic would read it as 1/0)."""
+    if isinstance(value, bool):
+        raise PydanticCustomError("bool_number", "invalid value {value}", {"value": value, "expected": "a number"})
+    return value
+
+
+Real = Annotated[float, BeforeValidator(_not_bool)]
+"""A finite number (no true/false; NaN and inf are refused by every model's ``allow_inf_nan=False``)."""
+Int = Annotated[int, Field(strict=True)]
+"""A whole number written as one (no true/false, no 1.0, no text)."""
+Coord = Annotated[Real, Field(ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)]
+PointNE = tuple[Coord, Coord]
 """A (north_m, east_m) pair in the common frame."""
 
 Shape = Literal[SHAPES]  # type: ignore[valid-type]
@@ -40,7 +69,7 @@ Shape = Literal[SHAPES]  # type: ignore[valid-type]
 class StrictModel(BaseModel):
     """Base of every mission model: frozen, unknown keys refused with the list of allowed keys."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
     @classmethod
@@ -64,18 +93,18 @@ def allowed_keys(model: type[BaseModel]) -> str:
 class GeoPoint(StrictModel):
     """A geodetic position (WGS-84)."""
 
-    lat_deg: float = Field(ge=-90, le=90)
+    lat_deg: Real = Field(ge=-90, le=90)
     """Latitude, degrees north."""
-    lon_deg: float = Field(ge=-180, le=180)
+    lon_deg: Real = Field(ge=-180, le=180)
     """Longitude, degrees east."""
-    alt_m: float = 0.0
+    alt_m: Real = Field(0.0, ge=-500, le=9000)
     """Altitude above mean sea level, metres."""
 
 
 class Vehicle(StrictModel):
     """One vehicle of the fleet; the fleet's order is the formation's slot order."""
 
-    system_id: int = Field(ge=1, le=254)
+    system_id: Int = Field(ge=1, le=254)
     """MAVLink system id of the vehicle (PX4 SITL instance i has i + 1)."""
     connection: str
     """Where to reach it: ``udpin://127.0.0.1:14540`` (also ``udpin:127.0.0.1:14540``, ``udpout://host:port``,
@@ -95,24 +124,24 @@ class Vehicle(StrictModel):
 class Gains(StrictModel):
     """Control gains of the formation law (Zhang et al. 2024, Eqs. 4, 8, 10; ``core.ControlParams``)."""
 
-    kp: float = Field(0.5, gt=0)
+    kp: Real = Field(0.5, gt=0, le=25)
     """Follower position gain k_p on stress-weighted slot errors, 1/s^2."""
-    kv: float = Field(2.0, gt=0)
+    kv: Real = Field(2.0, gt=0, le=25)
     """Follower velocity gain k_v on stress-weighted slot velocity errors, 1/s."""
-    leader_kp: float = Field(1.0, gt=0)
+    leader_kp: Real = Field(1.0, gt=0, le=25)
     """Leader position gain toward its slot, 1/s^2 (the paper has no leader law)."""
-    leader_kv: float = Field(2.0, gt=0)
+    leader_kv: Real = Field(2.0, gt=0, le=25)
     """Leader velocity gain toward its slot velocity, 1/s."""
-    beta1: float = Field(30.0, ge=0)
+    beta1: Real = Field(30.0, ge=0, le=1000)
     """Obstacle repulsion gain beta_1, m/s^2 per unit mass: |F| = beta_1 (1/s - 1)^2 across the influence band."""
-    zeta1: float = Field(0.05, ge=0)
+    zeta1: Real = Field(0.05, ge=0, le=10)
     """Rotational force gain zeta_1: |F_rot| = zeta_1 |F_rep| (0 switches the rotational force off)."""
-    eta1: float = Field(1.0, gt=0)
+    eta1: Real = Field(1.0, gt=0, le=10)
     """Rotational force range: active within eta_1 times the influence radius."""
     rotation_rule: Literal[ROTATION_RULES] = ControlParams().rotation_rule  # type: ignore[valid-type]
     """How the rotational force picks its turning side (``core.apf``): ``clockwise``, ``counterclockwise`` (every
     obstacle turns the vehicle the same way: escapes overlapping obstacles) or ``paper`` (toward the target's side)."""
-    separation_gain: float = Field(30.0, ge=0)
+    separation_gain: Real = Field(30.0, ge=0, le=1000)
     """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
 
 
@@ -121,77 +150,77 @@ class VehicleResponse(StrictModel):
     (``core.vehicle_model``); the live law's gains and the safety filter's predictions are derived from it.
     Defaults: PX4 SIH quadcopter, stock parameters (fitted to PX4 SITL, ``tests/data/px4_sitl/fit.json``)."""
 
-    vel_p_acc: float = Field(1.8, gt=0, le=20)
+    vel_p_acc: Real = Field(1.8, gt=0, le=20)
     """PX4 MPC_XY_VEL_P_ACC: velocity error -> acceleration, (m/s^2) per (m/s)."""
-    vel_i_acc: float = Field(0.4, ge=0, le=20)
+    vel_i_acc: Real = Field(0.4, ge=0, le=20)
     """PX4 MPC_XY_VEL_I_ACC: integral gain, (m/s^2) per m."""
-    vel_d_acc: float = Field(0.2, ge=0, le=5)
+    vel_d_acc: Real = Field(0.2, ge=0, le=5)
     """PX4 MPC_XY_VEL_D_ACC: derivative gain, (m/s^2) per (m/s^2)."""
-    drag_per_s: float = Field(0.93, ge=0, le=10)
+    drag_per_s: Real = Field(0.93, ge=0, le=10)
     """Linear horizontal drag of the airframe, 1/s (SIH: SIH_KDV / SIH_MASS ~ 1)."""
-    attitude_lag_s: float = Field(0.2, ge=0, le=2)
+    attitude_lag_s: Real = Field(0.2, ge=0, le=2)
     """Time constant of the attitude loop (acceleration lag), seconds."""
-    dead_time_s: float = Field(0.045, ge=0, le=1)
+    dead_time_s: Real = Field(0.045, ge=0, le=1)
     """Dead time from setpoint to response, seconds."""
-    max_accel_mps2: float = Field(9.3, gt=0, le=20)
+    max_accel_mps2: Real = Field(9.3, gt=0, le=20)
     """Largest horizontal acceleration the vehicle can produce (tilt limit), m/s^2."""
-    latency_s: float = Field(0.05, ge=0, le=1)
+    latency_s: Real = Field(0.05, ge=0, le=1)
     """One-way link latency assumed by the gain design and the safety filter, seconds."""
-    phase_margin_deg: float = Field(55.0, ge=20, le=75)
+    phase_margin_deg: Real = Field(55.0, ge=20, le=75)
     """Phase margin the position-loop gains are designed for, degrees."""
 
 
 class Limits(StrictModel):
     """Safety limits; the station and the simulator enforce them, ``check`` tests the plan against them."""
 
-    max_speed_mps: float = Field(5.0, gt=0)
+    max_speed_mps: Real = Field(5.0, gt=0, le=100)
     """Largest horizontal speed commanded to any vehicle, m/s."""
-    min_speed_mps: float = Field(0.0, ge=0)
+    min_speed_mps: Real = Field(0.0, ge=0, le=100)
     """Smallest speed of a moving follower, m/s (the paper's v_min; 0 = none)."""
-    max_accel_mps2: float = Field(3.0, gt=0)
+    max_accel_mps2: Real = Field(3.0, gt=0, le=50)
     """Largest horizontal acceleration commanded, m/s^2."""
-    min_separation_m: float = Field(2.0, gt=0)
+    min_separation_m: Real = Field(2.0, gt=0, le=100)
     """Smallest allowed horizontal distance between two vehicles, metres (the separation force is unbounded there)."""
-    estimate_margin_m: float = Field(1.5, ge=0, le=20)
+    estimate_margin_m: Real = Field(1.5, ge=0, le=20)
     """Distance the safety filter and the formation changes keep beyond ``min_separation_m`` and every collision
     radius, for position-estimate errors (PX4 SITL's EKF position strays up to ~0.5 m per axis from the truth, so
     two vehicles' relative error reaches ~1 m), metres."""
-    separation_influence_m: float | None = Field(None, gt=0)
+    separation_influence_m: Real | None = Field(None, gt=0, le=500)
     """Distance below which two vehicles repel each other, metres; default: 3 x ``min_separation_m``."""
-    obstacle_margin_m: float = Field(1.0, ge=0)
+    obstacle_margin_m: Real = Field(1.0, ge=0, le=100)
     """Extra clearance the leaders' planned path keeps outside every collision radius, metres."""
-    min_altitude_m: float = Field(2.0, ge=0)
+    min_altitude_m: Real = Field(2.0, ge=0, le=MAX_ALTITUDE_M)
     """Lowest formation altitude above the origin, metres."""
-    max_altitude_m: float = Field(50.0, gt=0)
+    max_altitude_m: Real = Field(50.0, gt=0, le=MAX_ALTITUDE_M)
     """Highest formation altitude above the origin, metres."""
-    stale_after_s: float = Field(1.0, gt=0)
+    stale_after_s: Real = Field(1.0, gt=0, le=10)
     """Telemetry older than this marks a vehicle stale, seconds."""
-    lost_after_s: float = Field(3.0, gt=0)
+    lost_after_s: Real = Field(3.0, gt=0, le=60)
     """Telemetry older than this marks a vehicle lost, seconds."""
-    low_battery_pct: float = Field(20.0, ge=0, le=100)
+    low_battery_pct: Real = Field(20.0, ge=0, le=100)
     """Battery level that triggers the low-battery failsafe, percent."""
-    transition_s: float = Field(5.0, ge=0)
+    transition_s: Real = Field(5.0, ge=0, le=MAX_DURATION_S)
     """Default duration of a formation change (shape, spacing or heading), seconds."""
-    settle_error_m: float = Field(0.5, gt=0, le=50)
+    settle_error_m: Real = Field(0.5, gt=0, le=50)
     """A goto or a formation change starts only once every vehicle is this close to its slot, metres."""
-    settle_timeout_s: float = Field(20.0, gt=0, le=600)
+    settle_timeout_s: Real = Field(20.0, gt=0, le=600)
     """Longest wait for the formation to settle before a step starts anyway (with an event), seconds."""
 
 
 class ObstacleSpec(StrictModel):
     """A vertical cylinder, placed by (north_m, east_m) or by (lat_deg, lon_deg); not both."""
 
-    north_m: float | None = None
+    north_m: Real | None = Field(None, ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)
     """Centre, metres north of the origin."""
-    east_m: float | None = None
+    east_m: Real | None = Field(None, ge=-MAX_DISTANCE_M, le=MAX_DISTANCE_M)
     """Centre, metres east of the origin."""
-    lat_deg: float | None = Field(None, ge=-90, le=90)
+    lat_deg: Real | None = Field(None, ge=-90, le=90)
     """Centre latitude, degrees (converted around the mission origin)."""
-    lon_deg: float | None = Field(None, ge=-180, le=180)
+    lon_deg: Real | None = Field(None, ge=-180, le=180)
     """Centre longitude, degrees."""
-    collision_radius_m: float = Field(gt=0)
+    collision_radius_m: Real = Field(gt=0, le=MAX_DISTANCE_M)
     """Radius no vehicle may enter, metres (the paper's r_m)."""
-    influence_radius_m: float = Field(gt=0)
+    influence_radius_m: Real = Field(gt=0, le=MAX_DISTANCE_M)
     """Radius within which the obstacle repels, metres (the paper's R_m); larger than the collision radius."""
 
     @model_validator(mode="after")
@@ -215,9 +244,9 @@ class ObstacleSpec(StrictModel):
 class Geofence(StrictModel):
     """Horizontal fence around the origin: a polygon or a circle (altitude bounds are in ``limits``)."""
 
-    polygon_ned_m: list[PointNE] | None = Field(None, min_length=3)
+    polygon_ned_m: list[PointNE] | None = Field(None, min_length=3, max_length=MAX_POINTS)
     """Vertices (north_m, east_m) of a simple polygon, in order."""
-    circle_radius_m: float | None = Field(None, gt=0)
+    circle_radius_m: Real | None = Field(None, gt=0, le=MAX_DISTANCE_M)
     """Radius of a circle centred on the origin, metres."""
 
     @model_validator(mode="after")
@@ -232,26 +261,26 @@ class SimSetup(StrictModel):
 
     home: GeoPoint | None = None
     """Home of the first vehicle; default: the mission origin, else PX4 SITL's default home."""
-    start_offsets_ne_m: list[PointNE] | None = None
+    start_offsets_ne_m: list[PointNE] | None = Field(None, max_length=MAX_VEHICLES)
     """Start of each vehicle relative to ``home`` (north_m, east_m), one per fleet entry; default: a row."""
-    start_spacing_m: float = Field(4.0, gt=0)
+    start_spacing_m: Real = Field(4.0, gt=0, le=1000)
     """Spacing of the default row of start positions (eastwards), metres."""
 
 
 class Simulation(StrictModel):
     """Settings of the offline (pure numpy) simulation, ``groundstation simulate``."""
 
-    dt_s: float = Field(0.05, gt=0, le=1)
+    dt_s: Real = Field(0.05, gt=0, le=1)
     """Integration step, seconds."""
-    duration_s: float | None = Field(None, gt=0)
+    duration_s: Real | None = Field(None, gt=0, le=MAX_DURATION_S)
     """Simulated time, seconds; default: the mission's reference duration plus ``settle_s``."""
-    settle_s: float = Field(30.0, ge=0)
+    settle_s: Real = Field(30.0, ge=0, le=MAX_DURATION_S)
     """Time simulated after the reference ends, when ``duration_s`` is not given, seconds."""
-    mass_kg: float = Field(1.0, gt=0)
+    mass_kg: Real = Field(1.0, gt=0, le=100)
     """Mass of each vehicle m_i, kg: the control force is divided by it (Eq. 13)."""
-    initial_positions_ne_m: list[PointNE] | None = None
+    initial_positions_ne_m: list[PointNE] | None = Field(None, max_length=MAX_VEHICLES)
     """Start of each vehicle (north_m, east_m), one per fleet entry; default: its slot at mission time 0."""
-    target_tolerance_m: float = Field(1.0, gt=0)
+    target_tolerance_m: Real = Field(1.0, gt=0, le=1000)
     """A vehicle has reached the target once within this distance of its final slot, metres."""
 
 
@@ -260,7 +289,7 @@ class TakeoffStep(StrictModel):
 
     kind: Literal["takeoff"] = Field("takeoff", exclude=True)
     """Step kind (set from the step's key)."""
-    altitude_m: float | None = Field(None, gt=0)
+    altitude_m: Real | None = Field(None, gt=0, le=MAX_ALTITUDE_M)
     """Climb to this altitude above the origin, metres; default: the mission's ``altitude_m``."""
 
 
@@ -271,11 +300,11 @@ class FormationStep(StrictModel):
     """Step kind (set from the step's key)."""
     shape: Shape
     """``square``, ``triangle`` or ``line``."""
-    spacing_m: float | None = Field(None, gt=0)
+    spacing_m: Real | None = Field(None, gt=0, le=1000)
     """Nominal spacing, metres; default: the mission's ``spacing_m``."""
-    heading_deg: float | None = None
+    heading_deg: Real | None = Field(None, ge=-360, le=360)
     """Formation heading, degrees clockwise from north; turns the shorter way; default: unchanged (0 at start)."""
-    transition_s: float | None = Field(None, ge=0)
+    transition_s: Real | None = Field(None, ge=0, le=MAX_DURATION_S)
     """Duration of the blend, seconds; default: ``limits.transition_s``."""
     wait: bool = True
     """Wait for the blend to finish before the next step; false = the next step starts at once."""
@@ -286,11 +315,11 @@ class GotoStep(StrictModel):
 
     kind: Literal["goto"] = Field("goto", exclude=True)
     """Step kind (set from the step's key)."""
-    waypoints_ne_m: list[PointNE] = Field(min_length=1)
+    waypoints_ne_m: list[PointNE] = Field(min_length=1, max_length=MAX_POINTS)
     """Points (north_m, east_m) the formation centre passes through, in order."""
-    speed_mps: float = Field(gt=0)
+    speed_mps: Real = Field(gt=0, le=100)
     """Speed of the formation centre along the path, m/s."""
-    corner_radius_m: float = Field(0.0, ge=0)
+    corner_radius_m: Real = Field(0.0, ge=0, le=MAX_DISTANCE_M)
     """Round each corner between two legs with an arc of this radius, metres (0 = sharp corners)."""
     face_path: bool = False
     """Turn the formation with the path, keeping its attitude relative to the direction of travel."""
@@ -301,7 +330,7 @@ class HoldStep(StrictModel):
 
     kind: Literal["hold"] = Field("hold", exclude=True)
     """Step kind (set from the step's key)."""
-    duration_s: float = Field(ge=0)
+    duration_s: Real = Field(ge=0, le=MAX_DURATION_S)
     """How long, seconds."""
 
 
@@ -368,21 +397,25 @@ Step = Annotated[
 class Mission(StrictModel):
     """A whole mission file."""
 
-    name: str = Field(min_length=1)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
     """Short name, shown in the TUI and the logs."""
-    description: str = ""
-    """Free text for the operator."""
+    description: str = Field("", max_length=2000)
+    """Free text for the operator (printable text and line breaks)."""
+    offline_only: bool = False
+    """The mission is beyond what PX4 flies (e.g. the paper's 45 m/s at a 250-m scale): ``simulate`` (without
+    ``--vehicles``) flies it, ``check`` skips the flight checks (PX4's speed, the vehicle's acceleration, the
+    emulator's start layout) and says so, ``fly``, ``tui`` and ``simulate --vehicles`` refuse it."""
     origin: GeoPoint | None = None
     """Shared origin of the common NED frame; default: the first vehicle's home."""
-    altitude_m: float = Field(10.0, gt=0)
+    altitude_m: Real = Field(10.0, gt=0, le=MAX_ALTITUDE_M)
     """Formation flight altitude above the origin, metres, up positive."""
-    spacing_m: float = Field(5.0, gt=0)
+    spacing_m: Real = Field(5.0, gt=0, le=1000)
     """Nominal formation spacing, metres."""
-    rate_hz: float = Field(20.0, ge=5, le=50)
+    rate_hz: Real = Field(20.0, ge=5, le=50)
     """Control loop rate, Hz (5 to 50)."""
     start_center_ne_m: PointNE = (0.0, 0.0)
     """Formation centre (north_m, east_m) when the mission starts; the first goto leg starts here."""
-    fleet: list[Vehicle] = Field(min_length=1)
+    fleet: list[Vehicle] = Field(min_length=1, max_length=MAX_VEHICLES)
     """The vehicles, in formation slot order; at least three leaders that span the plane."""
     gains: Gains = Gains()
     """Control gains."""
@@ -390,7 +423,7 @@ class Mission(StrictModel):
     """How the vehicles respond to velocity setpoints (default: PX4 SIH)."""
     limits: Limits = Limits()
     """Safety limits."""
-    obstacles: list[ObstacleSpec] = []
+    obstacles: list[ObstacleSpec] = Field([], max_length=MAX_OBSTACLES)
     """Vertical cylinders to avoid."""
     geofence: Geofence | None = None
     """Horizontal fence the whole planned path must stay inside; default: none."""
@@ -398,8 +431,15 @@ class Mission(StrictModel):
     """Emulator set-up used by ``--sim``."""
     simulation: Simulation = Simulation()
     """Offline simulation settings."""
-    steps: list[Step] = Field(min_length=1)
+    steps: list[Step] = Field(min_length=1, max_length=MAX_STEPS)
     """What to do, in order."""
+
+    @field_validator("description")
+    @classmethod
+    def _printable(cls, text: str) -> str:
+        if not all(c.isprintable() or c in "\n\t" for c in text):
+            raise PydanticCustomError("printable", "contains control characters", {"expected": "printable text"})
+        return text
 
     @property
     def leader_indices(self) -> tuple[int, ...]:
