@@ -84,7 +84,7 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
     from groundstation.sim.lockstep import run_lockstep
 
     with user_errors():
-        loaded = load_mission(mission)
+        loaded = load_mission(mission, flight=True)
         result = run_lockstep(loaded, seed=seed, response=vehicles, packet_loss_pct=packet_loss,
                               latency_ms=latency_ms)  # fmt: skip
     summary = {"mission": loaded.name, "vehicles": vehicles, **result.summary()}
@@ -110,7 +110,7 @@ def fly(mission: Path, sim: bool, as_json: bool, log_path: Path | None, gcs_base
     from groundstation.mission.loader import load_mission
 
     with user_errors():
-        loaded = load_mission(mission)
+        loaded = load_mission(mission, flight=True)
         code = run_fly(loaded, sim=sim, json_out=as_json, log_path=log_path or default_log_path(loaded.name),
                        gcs_base_port=gcs_base_port, sim_truth_log=sim_truth_log)
     sys.exit(code)
@@ -141,5 +141,5 @@ def tui(mission: Path, sim: bool, log_path: Path | None) -> None:
     from groundstation.tui.run import run_tui
 
     with user_errors():
-        loaded = load_mission(mission)
+        loaded = load_mission(mission, flight=True)
         run_tui(loaded, sim=sim, log_path=log_path or default_log_path(loaded.name))

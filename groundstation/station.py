@@ -28,6 +28,7 @@ from groundstation.flightlog import FlightLogWriter
 from groundstation.guidance import Guidance, GuidanceOutput
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
+from groundstation.mission.check import start_problem
 from groundstation.mission.convert import geodetic_origin
 from groundstation.mission.schema import Mission
 from groundstation.response_monitor import ResponseMonitor
@@ -236,7 +237,7 @@ class Station:
         if command == "takeoff":
             return _first(ids, lambda i: not tel[i].armed, "not armed") or _first(
                 ids, lambda i: tel[i].in_air, "already in air"
-            )
+            ) or self._start_problem()
         if command == "formation_start":
             if self._formation_active:
                 return "already flying in formation"
@@ -626,6 +627,9 @@ class Station:
 
     async def mission_takeoff(self, altitude_m: float | None) -> None:
         """Arm whoever is not armed, take off all (to ``altitude_m`` or the mission altitude)."""
+        problem = self._start_problem()
+        if problem is not None:  # before anything arms
+            self._refuse("takeoff", None, problem)
         if any(not t.armed for t in self.link.all_telemetry().values()):
             try:
                 await self._each("arm", None, self._arm_if_needed, checked=True)
@@ -633,6 +637,10 @@ class Station:
                 await self.link.for_all(self._disarm_if_armed, self._ids)
                 raise
         await self.takeoff(None, altitude_m)
+
+    def _start_problem(self) -> str | None:
+        """Why the vehicles' real positions forbid a take-off (too close together, inside an obstacle), or None."""
+        return start_problem(self.mission, self._positions()[:, :2], self._guidance.obstacles_core)
 
     async def _disarm_if_armed(self, system_id: int) -> None:
         tel = self.link.telemetry(system_id)

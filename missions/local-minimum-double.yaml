@@ -8,6 +8,7 @@
 # slides along the pair and reaches its slot without entering a collision disc.
 name: local-minimum-double
 description: "Section 6.1.2: a follower trapped in front of two overlapping obstacles escapes with the rotational force"
+offline_only: true              # the paper's scenario, beyond what PX4 flies: simulate only (fly refuses it)
 altitude_m: 10
 spacing_m: 20
 fleet:

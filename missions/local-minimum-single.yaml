@@ -8,6 +8,7 @@
 # local-minimum-double.yaml is the stable kind.
 name: local-minimum-single
 description: "Section 6.1.2: a follower trapped in front of an obstacle escapes with the rotational force"
+offline_only: true              # the paper's scenario, beyond what PX4 flies: simulate only (fly refuses it)
 altitude_m: 10
 spacing_m: 20
 fleet:

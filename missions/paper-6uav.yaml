@@ -23,6 +23,7 @@
 #   half of max_accel_mps2), so the centre is still at full speed there.
 name: paper-6uav
 description: "Zhang et al. 2024, Section 6.1.1: six UAVs, triangle -> line -> 180-degree turn, three obstacles"
+offline_only: true              # the paper's scenario, beyond what PX4 flies: simulate only (fly refuses it)
 altitude_m: 10
 spacing_m: 250
 rate_hz: 20

@@ -149,17 +149,18 @@ def closest_approach(start_m: np.ndarray, goal_m: np.ndarray) -> tuple[float, in
     if n < 2:
         return float("inf"), -1, -1
     i, j = np.triu_indices(n, 1)
-    dist = _segment_gaps(start[i] - start[j], (goal[i] - goal[j]) - (start[i] - start[j]))
+    dist = segment_gaps(start[i] - start[j], (goal[i] - goal[j]) - (start[i] - start[j]))
     k = int(np.argmin(dist))
     return float(dist[k]), int(i[k]), int(j[k])
 
 
-def _segment_gaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """min over u in [0, 1] of |a + u b|, rows of (P, 2)."""
-    bb = np.einsum("pk,pk->p", b, b)
-    u = np.clip(-np.einsum("pk,pk->p", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0)
-    gap = a + u[:, None] * b
-    return np.sqrt(np.einsum("pk,pk->p", gap, gap))
+def segment_gaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """min over u in [0, 1] of |a + u b| for rows of (..., k): the closest approach of two points whose offset
+    moves on a straight line from ``a`` to ``a + b``."""
+    bb = np.einsum("...k,...k->...", b, b)
+    u = np.clip(-np.einsum("...k,...k->...", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0)
+    gap = a + u[..., None] * b
+    return np.sqrt(np.einsum("...k,...k->...", gap, gap))
 
 
 def plan_phases(start_m: np.ndarray, goal_m: np.ndarray, min_separation_m: float) -> list[np.ndarray] | None:
@@ -187,7 +188,7 @@ def plan_phases(start_m: np.ndarray, goal_m: np.ndarray, min_separation_m: float
         while group:
             target = pos.copy()
             target[group] = goal[group]
-            gaps = _segment_gaps(pos[i] - pos[j], (target[i] - target[j]) - (pos[i] - pos[j]))
+            gaps = segment_gaps(pos[i] - pos[j], (target[i] - target[j]) - (pos[i] - pos[j]))
             in_group = np.isin(i, group) | np.isin(j, group)
             bad = in_group & (gaps < min_separation_m)
             if not bad.any():
@@ -231,7 +232,7 @@ def path_closest_approach(start_m: np.ndarray, waypoints: list[np.ndarray]) -> f
         moving = np.linalg.norm(target - pos, axis=1) > 1e-12
         involved = moving[i] | moving[j]
         if involved.any():
-            gaps = _segment_gaps(pos[i] - pos[j], (target[i] - target[j]) - (pos[i] - pos[j]))
+            gaps = segment_gaps(pos[i] - pos[j], (target[i] - target[j]) - (pos[i] - pos[j]))
             best = min(best, float(gaps[involved].min()))
         pos = target
     return best

@@ -47,7 +47,7 @@ def parse_connection(text: str) -> ConnectionUrl:
             "udpout://<host>:<port>, udp://:<port>, tcpout://<host>:<port> or serial://<device>:<baud>"
         )
     scheme, host, port_text = match["scheme"], match["host"], match["port"]
-    if not port_text.isdigit() or not 0 < int(port_text) < 65536:
+    if not (port_text.isascii() and port_text.isdigit()) or not 0 < int(port_text) < 65536:
         raise LinkError(f"invalid connection {text!r}: port {port_text!r} is not a number from 1 to 65535")
     port = int(port_text)
     if scheme in _LISTEN_SCHEMES:

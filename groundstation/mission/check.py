@@ -13,12 +13,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.core import inside_geofence
+from groundstation.core import Obstacles, inside_geofence
+from groundstation.core.assignment import segment_gaps
 from groundstation.errors import FormationError, MissionError
+from groundstation.guidance import law_gains, vehicle_model
 from groundstation.link.urls import parse_connection
-from groundstation.mission.convert import control_params, geofence, obstacles_ne
+from groundstation.mission.convert import control_params, geofence, obstacles_ne, sim_start_ne_m
 from groundstation.mission.reference import Reference
-from groundstation.mission.schema import FormationStep, GotoStep, Mission, TakeoffStep
+from groundstation.mission.schema import (
+    MAX_MISSION_S,
+    PX4_MAX_SPEED_MPS,
+    FormationStep,
+    GotoStep,
+    Mission,
+    TakeoffStep,
+)
 
 Loc = tuple[str | int, ...]
 
@@ -34,7 +43,7 @@ class Issue:
 
 def check_mission(mission: Mission) -> list[Issue]:
     """Every semantic problem of ``mission``; empty when it can fly."""
-    issues = [*_fleet(mission), *_limits(mission), *_steps(mission), *_obstacles_placed(mission)]
+    issues = [*_fleet(mission), *_limits(mission), *_flight(mission), *_steps(mission), *_obstacles_placed(mission)]
     if issues:
         return issues
     try:
@@ -42,12 +51,79 @@ def check_mission(mission: Mission) -> list[Issue]:
     except FormationError as exc:
         return [Issue(("gains",), str(exc), "gains and limits the control core accepts")]
     try:
-        reference = Reference.from_mission(mission)
+        law_gains(mission, vehicle_model(mission))
+    except FormationError as exc:
+        return [Issue(("vehicle",), str(exc), "a vehicle model the position loop can be designed for")]
+    obstacles = obstacles_ne(mission)
+    starts = _start_layouts(mission)
+    issues = [Issue(loc, problem, START_EXPECTED) for loc, positions in starts
+              if (problem := start_problem(mission, positions, obstacles)) is not None]
+    if issues:
+        return issues
+    first = starts[0][1] if starts else None
+    try:
+        reference = Reference.from_mission(mission, start_positions_ne_m=first)
     except FormationError as exc:
         return [Issue(_formation_loc(mission), str(exc), f"a formation {len(mission.fleet)} vehicles can fly")]
     except MissionError as exc:
         return [Issue(_parse_field(exc.field), exc.message, exc.expected)]
-    return [*_path(mission, reference)]
+    if reference.duration_s > MAX_MISSION_S:
+        return [Issue(("steps",), f"the mission lasts {reference.duration_s:.0f} s",
+                      f"at most {MAX_MISSION_S:g} s (slower gotos and longer holds add up)")]
+    return [*_path(mission, reference, obstacles, first)]
+
+
+START_EXPECTED = "start positions distinct, limits.min_separation_m apart and clear of every obstacle"
+
+
+def start_problem(mission: Mission, positions_ne_m: np.ndarray, obstacles: Obstacles) -> str | None:
+    """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
+    two vehicles closer than ``limits.min_separation_m``, or one within an obstacle's collision radius plus
+    ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's layout, the station of
+    the vehicles' real positions before it arms."""
+    pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
+    ids = [v.system_id for v in mission.fleet]
+    need = mission.limits.min_separation_m
+    i, j = np.triu_indices(len(pos), 1)
+    gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
+    close = np.flatnonzero(gaps < need)
+    if close.size:
+        k = close[np.argmin(gaps[close])]
+        return f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart (less than {need:g} m)"
+    if len(obstacles.centers_ne_m):
+        gap = np.linalg.norm(pos[:, None, :] - obstacles.centers_ne_m, axis=-1)
+        inside = np.argwhere(gap < obstacles.collision_radius_m + mission.limits.obstacle_margin_m)
+        if len(inside):
+            v, m = inside[0]
+            return f"vehicle {ids[v]} starts {gap[v, m]:.1f} m from obstacle {m} (within its collision radius " \
+                   f"{obstacles.collision_radius_m[m]:g} m + limits.obstacle_margin_m)"
+    return None
+
+
+def _start_layouts(mission: Mission) -> list[tuple[Loc, np.ndarray]]:
+    """The start positions to check, the first also the reference's: the emulator layout ``fly --sim`` uses
+    (unless the mission is offline only), then ``simulation.initial_positions_ne_m`` where given."""
+    layouts: list[tuple[Loc, np.ndarray]] = []
+    if not mission.offline_only:
+        key = "start_offsets_ne_m" if mission.sim.start_offsets_ne_m else "start_spacing_m"
+        layouts.append((("sim", key), sim_start_ne_m(mission)))
+    given = mission.simulation.initial_positions_ne_m
+    if given is not None:
+        layouts.append((("simulation", "initial_positions_ne_m"), np.array(given, dtype=float)))
+    return layouts
+
+
+def _flight(mission: Mission) -> Iterator[Issue]:
+    """What PX4 can fly: skipped for an ``offline_only`` mission."""
+    if mission.offline_only:
+        return
+    limits, vehicle = mission.limits, mission.vehicle
+    if limits.max_speed_mps > PX4_MAX_SPEED_MPS:
+        yield Issue(("limits", "max_speed_mps"), f"{limits.max_speed_mps:g} m/s is faster than PX4 flies",
+                    f"at most {PX4_MAX_SPEED_MPS:g} m/s (MPC_XY_VEL_MAX), or offline_only: true")
+    if limits.max_accel_mps2 > vehicle.max_accel_mps2:
+        yield Issue(("limits", "max_accel_mps2"), f"{limits.max_accel_mps2:g} m/s^2 is more than the vehicle "
+                    f"produces", f"at most vehicle.max_accel_mps2 = {vehicle.max_accel_mps2:g}, or offline_only: true")
 
 
 def _fleet(mission: Mission) -> Iterator[Issue]:
@@ -144,40 +220,83 @@ def _parse_field(field: str | None) -> Loc:
     return tuple(loc)
 
 
-def _path(mission: Mission, reference: Reference) -> Iterator[Issue]:
-    """Sample the reference finely enough to see every obstacle and fence crossing; one issue per kind and step."""
-    obstacles = obstacles_ne(mission)
+_CHUNK = 2000  # samples of the reference checked at once (bounds the memory: T x n x n)
+
+
+def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
+          start_ne_m: np.ndarray | None) -> Iterator[Issue]:  # fmt: skip
+    """Sample the reference finely enough to see every obstacle, fence and slot-slot crossing, from the start
+    positions on (the slots move on straight lines between samples); one issue per kind and step."""
     speed = max([s.speed_mps for s in mission.steps if isinstance(s, GotoStep)], default=1.0)
-    finest = min([*obstacles.collision_radius_m, mission.spacing_m, 10.0])
-    times = np.arange(0.0, reference.duration_s + 1e-9, max(0.05, min(1.0, finest / (4 * speed))))
-    samples = reference.sample(times)
-    leaders = np.array(mission.leader_indices)
+    finest = min([*obstacles.collision_radius_m, mission.spacing_m, mission.limits.min_separation_m, 10.0])
+    dt = max(0.05, min(1.0, finest / (4 * speed)))
+    times = np.arange(0.0, reference.duration_s + dt, dt)
     reported: set[tuple[str, int]] = set()
-    if len(obstacles.centers_ne_m):
-        gap = np.linalg.norm(samples.slots_ne_m[:, leaders, None, :] - obstacles.centers_ne_m, axis=-1)
-        need = obstacles.collision_radius_m + mission.limits.obstacle_margin_m
-        for k, slot, m in zip(*np.nonzero(gap < need), strict=True):
-            step = int(samples.step_index[k])
-            if ("obstacle", step) in reported:
-                continue
-            reported.add(("obstacle", step))
-            vehicle = mission.fleet[leaders[slot]]
-            yield Issue(_step_path_loc(mission, step),
-                        f"leader {vehicle.system_id} passes {gap[k, slot, m]:.1f} m from obstacle {m} "
-                        f"(at mission time {times[k]:.1f} s)",
-                        f"at least {need[m]:g} m (collision radius + limits.obstacle_margin_m)")
+    previous = None if start_ne_m is None else np.asarray(start_ne_m, dtype=float)[None]
+    for begin in range(0, len(times), _CHUNK):
+        chunk = times[begin:begin + _CHUNK]
+        samples = reference.sample(chunk)
+        steps = samples.step_index
+        slots = samples.slots_ne_m
+        for kind, k, issue in [*_obstacle_hits(mission, obstacles, slots, chunk),
+                               *_fence_exits(mission, slots, chunk),
+                               *_slot_conflicts(mission, slots, previous, chunk)]:
+            step = int(steps[k])
+            if (kind, step) not in reported:
+                reported.add((kind, step))
+                yield Issue(_step_path_loc(mission, step), *issue)
+        previous = slots[-1:]
+
+
+def _obstacle_hits(mission: Mission, obstacles: Obstacles, slots: np.ndarray,
+                   times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:  # fmt: skip
+    """Slots within a collision radius (leaders: plus ``limits.obstacle_margin_m``)."""
+    if not len(obstacles.centers_ne_m):
+        return
+    gap = np.linalg.norm(slots[:, :, None, :] - obstacles.centers_ne_m, axis=-1)  # (T, n, m)
+    leader = np.zeros(len(mission.fleet), dtype=bool)
+    leader[list(mission.leader_indices)] = True
+    need = obstacles.collision_radius_m + np.where(leader, mission.limits.obstacle_margin_m, 0.0)[:, None]
+    for k, slot, m in zip(*np.nonzero(gap < need), strict=True):
+        vehicle = mission.fleet[slot]
+        who = "leader" if leader[slot] else "follower slot of"
+        yield "obstacle", int(k), (
+            f"{who} {vehicle.system_id} passes {gap[k, slot, m]:.1f} m from obstacle {m} (at mission time "
+            f"{times[k]:.1f} s)", f"at least {need[slot, m]:g} m (collision radius"
+            + (" + limits.obstacle_margin_m)" if leader[slot] else ")"))
+
+
+def _fence_exits(mission: Mission, slots: np.ndarray, times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:
     fence = geofence(mission)
-    if fence is not None:
-        down = np.full((*samples.slots_ne_m.shape[:2], 1), -mission.altitude_m)
-        inside = inside_geofence(np.concatenate([samples.slots_ne_m, down], axis=-1), fence)
-        for k, slot in zip(*np.nonzero(~inside), strict=True):
-            step = int(samples.step_index[k])
-            if ("fence", step) in reported:
-                continue
-            reported.add(("fence", step))
-            yield Issue(_step_path_loc(mission, step),
-                        f"the slot of vehicle {mission.fleet[slot].system_id} leaves the geofence "
-                        f"(at mission time {times[k]:.1f} s)", "the whole path inside the geofence")
+    if fence is None:
+        return
+    down = np.full((*slots.shape[:2], 1), -mission.altitude_m)
+    inside = inside_geofence(np.concatenate([slots, down], axis=-1), fence)
+    for k, slot in zip(*np.nonzero(~inside), strict=True):
+        yield "fence", int(k), (f"the slot of vehicle {mission.fleet[slot].system_id} leaves the geofence "
+                                f"(at mission time {times[k]:.1f} s)", "the whole path inside the geofence")
+
+
+def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None,
+                    times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:  # fmt: skip
+    """Two slots closer than ``limits.min_separation_m`` at any time, straight lines between samples (the first
+    interval from ``previous``, the start positions or the last sample of the chunk before)."""
+    n = slots.shape[1]
+    if n < 2:
+        return
+    path = slots if previous is None else np.concatenate([previous, slots])
+    i, j = np.triu_indices(n, 1)
+    rel = path[:, i] - path[:, j]  # (T', P, 2)
+    gaps = segment_gaps(rel[:-1], rel[1:] - rel[:-1]) if len(rel) > 1 else np.linalg.norm(rel, axis=-1)
+    need = mission.limits.min_separation_m
+    for k in np.flatnonzero((gaps < need).any(axis=1)):
+        p = int(np.argmin(gaps[k]))
+        at = int(min(k + (previous is None), len(times) - 1)) if len(rel) > 1 else int(k)
+        a, b = mission.fleet[i[p]].system_id, mission.fleet[j[p]].system_id
+        when = ("on the way from their start positions to the first formation" if times[at] == 0.0
+                else f"by mission time {times[at]:.1f} s")
+        yield "separation", at, (f"the slots of vehicles {a} and {b} come {gaps[k, p]:.2f} m apart ({when})",
+                                 f"at least limits.min_separation_m = {need:g} m")
 
 
 def _step_path_loc(mission: Mission, index: int) -> Loc:

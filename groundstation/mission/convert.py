@@ -49,6 +49,21 @@ def obstacles_ne(mission: Mission, origin: GeodeticOrigin | None = None) -> Obst
     )
 
 
+def sim_start_ne_m(mission: Mission) -> np.ndarray:
+    """Where ``--sim`` and the lockstep simulator start the vehicles, (n, 2) NE metres in the mission frame: the
+    emulator puts vehicle i at the ``sim`` home plus its layout offset (``start_offsets_ne_m``, else a row east
+    ``start_spacing_m`` apart); without a mission origin the frame's origin is vehicle 0's home."""
+    sim = mission.sim
+    offsets = np.array(sim.start_offsets_ne_m or [(0.0, i * sim.start_spacing_m) for i in range(len(mission.fleet))],
+                       dtype=float).reshape(-1, 2)
+    origin = geodetic_origin(mission)
+    if origin is None:
+        return offsets - offsets[0]
+    home = sim.home or mission.origin
+    assert home is not None
+    return offsets + geodetic_to_ned(home.lat_deg, home.lon_deg, home.alt_m, origin)[:2]
+
+
 def geofence(mission: Mission) -> Geofence | None:
     """The mission's geofence with the altitude limits, or None."""
     f = mission.geofence

@@ -39,7 +39,7 @@ _EXPECTED_BY_TYPE = {
     "model_type": "a mapping",
     "model_attributes_type": "a mapping",
     "finite_number": "a finite number",
-    "string_pattern_mismatch": "letters, digits, '.', '_' or '-', starting with a letter or digit",
+    "string_pattern_mismatch": "letters, digits, spaces, '.', '_' or '-', starting with a letter or digit (it names the log file)",
 }
 _BOUNDS = {"gt": "> {}", "ge": ">= {}", "lt": "< {}", "le": "<= {}"}
 
@@ -51,10 +51,12 @@ MAX_INT_DIGITS = 12
 """Longest integer literal, digits (a port or a system id needs 5)."""
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read, validate and check a mission file; raise ``MissionErrors`` listing every problem found."""
+def load_mission(path: str | Path, *, flight: bool = False) -> Mission:
+    """Read, validate and check a mission file; raise ``MissionErrors`` listing every problem found.
+    ``flight``: the mission is to be flown (``fly``, ``tui``, ``simulate --vehicles``): an ``offline_only`` one is
+    refused."""
     file = str(path)
-    return parse_mission(read_mission_text(path), file=file)
+    return parse_mission(read_mission_text(path), file=file, flight=flight)
 
 
 def read_mission_text(path: str | Path) -> str:
@@ -87,8 +89,8 @@ def read_mission_text(path: str | Path) -> str:
                                           expected="a UTF-8 YAML file")]) from None
 
 
-def parse_mission(text: str, *, file: str = "<mission>") -> Mission:
-    """Validate and check mission YAML ``text``; ``file`` names it in errors."""
+def parse_mission(text: str, *, file: str = "<mission>", flight: bool = False) -> Mission:
+    """Validate and check mission YAML ``text``; ``file`` names it in errors; ``flight`` as in ``load_mission``."""
     data, lines = _parse_yaml(text, file)
     try:
         mission = Mission.model_validate(data)
@@ -97,6 +99,10 @@ def parse_mission(text: str, *, file: str = "<mission>") -> Mission:
     issues = check_mission(mission)
     if issues:
         raise MissionErrors([_from_issue(issue, lines, file) for issue in issues])
+    if flight and mission.offline_only:
+        raise MissionErrors([_from_issue(Issue(("offline_only",), "the mission is for the offline simulation only",
+                                               "a mission without offline_only: true (simulate flies this one)"),
+                                         lines, file)])
     return mission
 
 
@@ -245,5 +251,6 @@ def summary_line(mission: Mission) -> str:
     """One line describing a valid mission, for ``groundstation check``."""
     leaders = len(mission.leader_indices)
     kinds = ", ".join(step.kind for step in mission.steps)
+    offline = "; offline only: simulate flies it, fly refuses it" if mission.offline_only else ""
     return (f"'{mission.name}': {len(mission.fleet)} vehicles ({leaders} leaders), {len(mission.obstacles)} "
-            f"obstacle(s), {len(mission.steps)} steps ({kinds})")
+            f"obstacle(s), {len(mission.steps)} steps ({kinds}){offline}")

@@ -35,6 +35,8 @@ MAX_DISTANCE_M = 20_000.0
 """Largest |north| or |east| of any position, and largest distance or radius, metres."""
 MAX_DURATION_S = 3600.0
 """Longest hold, transition or simulated time, seconds."""
+MAX_MISSION_S = 7200.0
+"""Longest whole mission (the reference's duration), seconds."""
 MAX_ALTITUDE_M = 500.0
 """Highest altitude limit above the origin, metres."""
 MAX_VEHICLES = 32
@@ -397,7 +399,7 @@ Step = Annotated[
 class Mission(StrictModel):
     """A whole mission file."""
 
-    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=r"^[A-Za-z0-9][A-Za-z0-9 ._-]*$")
     """Short name, shown in the TUI and the logs."""
     description: str = Field("", max_length=2000)
     """Free text for the operator (printable text and line breaks)."""

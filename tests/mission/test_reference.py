@@ -6,12 +6,12 @@ import itertools
 
 import numpy as np
 import pytest
+import yaml
 
 from groundstation.core import make_formation, pairwise_distances, rotation_ne, slot_positions_ne
 from groundstation.core.assignment import leaders_span, squared_distances
-from groundstation.mission.loader import parse_mission
 from groundstation.mission.reference import REFERENCE_ACCEL_FRACTION, Reference
-from groundstation.mission.schema import FormationStep
+from groundstation.mission.schema import FormationStep, Mission
 
 FLEET = """
 name: ref
@@ -24,6 +24,12 @@ fleet:
   - {system_id: 3, connection: "udpin://127.0.0.1:14542", role: leader}
   - {system_id: 4, connection: "udpin://127.0.0.1:14543"}
 """
+
+
+def parse_mission(text: str) -> Mission:
+    """The schema only: these tests build references that ``check`` may refuse (e.g. a line assembled from the
+    emulator's default start row crosses two vehicles' paths)."""
+    return Mission.model_validate(yaml.safe_load(text))
 
 
 def _reference(steps: str) -> Reference:

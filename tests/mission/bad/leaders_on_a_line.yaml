@@ -1,6 +1,7 @@
 # Broken on purpose (leaders on a line: vehicles 1, 2 and 5 are the 9-square's top row). expect-field: steps[1].formation.shape
 # expect-says: affinely span
 name: bad-example
+offline_only: true  # fleet order = slot order (no emulator layout to assign from)
 fleet:
   - {system_id: 1, connection: "udpin://127.0.0.1:14540", role: leader}
   - {system_id: 2, connection: "udpin://127.0.0.1:14541", role: leader}
