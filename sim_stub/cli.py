@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import signal
 import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import click
 
@@ -16,22 +19,50 @@ from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
 from sim_stub.swarm import FAULTS, FaultSpec, PortInUseError, SwarmConfig, SwarmEngine
 
 
+T = TypeVar("T")
+MAX_OFFSET_M = 100_000.0
+"""Largest layout offset or spacing, metres."""
+
+
+class Finite(click.FloatRange):
+    """A float option within a range that is also finite (click's FloatRange lets NaN through)."""
+
+    name = "finite float range"
+
+    def convert(self, value: object, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+
+def _number(text: str, low: float = -math.inf, high: float = math.inf) -> float:
+    """A finite number within [low, high]; ValueError otherwise."""
+    number = float(text)
+    if not (math.isfinite(number) and low <= number <= high):
+        raise ValueError(text)
+    return number
+
+
 def _home(value: str) -> Geodetic:
     try:
-        lat, lon, alt = (float(x) for x in value.split(","))
+        lat, lon, alt = value.split(",")
+        return Geodetic(_number(lat, -90, 90), _number(lon, -180, 180), _number(alt, -500, 9000))
     except ValueError:
-        raise click.BadParameter("expected LAT,LON,ALT (degrees, degrees, metres AMSL)") from None
-    return Geodetic(lat, lon, alt)
+        raise click.BadParameter("expected LAT,LON,ALT (degrees within +-90, +-180, metres AMSL from -500 to "
+                                 "9000)") from None
 
 
 def _layout(value: str, count: int) -> tuple[list[tuple[float, float]] | None, float]:
     """'line:SPACING' or 'N,E;N,E;...' (metres north/east of the first home)."""
     try:
         if value.startswith("line:"):
-            return None, float(value[5:])
-        points = [tuple(float(c) for c in p.split(",")) for p in value.split(";") if p.strip()]
+            return None, _number(value[5:], 0, MAX_OFFSET_M)
+        points = [tuple(_number(c, -MAX_OFFSET_M, MAX_OFFSET_M) for c in p.split(","))
+                  for p in value.split(";") if p.strip()]
     except ValueError:
-        raise click.BadParameter("expected line:SPACING or N,E;N,E;... in metres") from None
+        raise click.BadParameter(f"expected line:SPACING or N,E;N,E;... in metres (finite, within "
+                                 f"{MAX_OFFSET_M:g})") from None
     if len(points) != count or any(len(p) != 2 for p in points):
         raise click.BadParameter(f"expected {count} north,east pairs separated by ';'")
     return [(p[0], p[1]) for p in points], 0.0
@@ -42,9 +73,9 @@ def _param(value: str) -> tuple[str, float]:
     if name not in px4.PARAMS:
         raise click.BadParameter(f"unknown parameter {name!r}; known: {', '.join(px4.PARAM_NAMES)}")
     try:
-        return name, float(raw)
+        return name, _number(raw)
     except ValueError:
-        raise click.BadParameter(f"{name}: expected a number after '='") from None
+        raise click.BadParameter(f"{name}: expected a finite number after '='") from None
 
 
 def _response(value: str) -> str | dict[int, str]:
@@ -79,9 +110,20 @@ def _fault(value: str) -> FaultSpec:
                 params[key] = float(raw)
             except ValueError:
                 params[key] = raw
+            if isinstance(params[key], float) and not math.isfinite(params[key]):
+                raise click.BadParameter(f"{key}: {raw!r} is not a finite number")
     except ValueError:
         raise click.BadParameter("system id must be a number or 'all'") from None
     return FaultSpec(system_id, parts[1], params)
+
+
+def _hinted(option: str, parse: Callable[..., T], *args: Any) -> T:
+    """``parse(*args)`` with its BadParameter naming ``option``."""
+    try:
+        return parse(*args)
+    except click.BadParameter as exc:
+        exc.param_hint = option
+        raise
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -103,16 +145,16 @@ def _fault(value: str) -> FaultSpec:
                    "(env SIM_STUB_RESPONSE)")
 @click.option("--estimate-errors/--no-estimate-errors", default=None,
               help="EKF-like velocity/position errors in what vehicles report and fly on (default: on for px4)")
-@click.option("--physics-hz", default=100.0, show_default=True, type=click.FloatRange(10, 1000))
-@click.option("--gps-delay", default=0.0, show_default=True, type=click.FloatRange(0), help="s until GPS lock")
+@click.option("--physics-hz", default=100.0, show_default=True, type=Finite(10, 1000))
+@click.option("--gps-delay", default=0.0, show_default=True, type=Finite(0), help="s until GPS lock")
 @click.option("--param", "params", multiple=True, help="PX4 parameter NAME=VALUE (repeatable)")
 @click.option("--fault", "faults", multiple=True, help="SYSID|all:NAME[:key=value,...] (repeatable)")
-@click.option("--loss-up", default=0.0, type=click.FloatRange(0, 100), help="% of GCS->vehicle packets dropped")
-@click.option("--loss-down", default=0.0, type=click.FloatRange(0, 100), help="% of vehicle->GCS packets dropped")
-@click.option("--latency-ms", default=0.0, type=click.FloatRange(0), help="added one-way latency")
-@click.option("--jitter-ms", default=0.0, type=click.FloatRange(0), help="uniform +- jitter on the latency")
+@click.option("--loss-up", default=0.0, type=Finite(0, 100), help="% of GCS->vehicle packets dropped")
+@click.option("--loss-down", default=0.0, type=Finite(0, 100), help="% of vehicle->GCS packets dropped")
+@click.option("--latency-ms", default=0.0, type=Finite(0), help="added one-way latency")
+@click.option("--jitter-ms", default=0.0, type=Finite(0), help="uniform +- jitter on the latency")
 @click.option("--truth-log", type=click.Path(dir_okay=False, writable=True), help="CSV (or .jsonl) truth log")
-@click.option("--truth-log-hz", default=10.0, show_default=True, type=click.FloatRange(1, 100),
+@click.option("--truth-log-hz", default=10.0, show_default=True, type=Finite(1, 100),
               help="truth rows per second per vehicle (the file is flushed at least every second)")
 @click.option("--control-port", type=click.IntRange(0, 65535), default=None,
               help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
@@ -126,17 +168,17 @@ def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset
     """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
     if sysid_offset + vehicles > 250:
         raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
-    layout_ne, spacing = _layout(layout, vehicles)
-    specs = [_fault(f) for f in faults]
+    layout_ne, spacing = _hinted("--layout", _layout, layout, vehicles)
+    specs = [_hinted("--fault", _fault, f) for f in faults]
     if loss_up or loss_down:
         specs.append(FaultSpec(0, "packet_loss", {"up_pct": loss_up, "down_pct": loss_down}))
     if latency_ms or jitter_ms:
         specs.append(FaultSpec(0, "latency", {"latency_ms": latency_ms, "jitter_ms": jitter_ms}))
     config = SwarmConfig(
         count=vehicles, gcs_base_port=gcs_base_port, vehicle_base_port=vehicle_base_port,
-        system_id_offset=sysid_offset, home=_home(home), layout_ne_m=layout_ne, line_spacing_m=spacing,
-        profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_param(p) for p in params),
-        faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed, response=_response(response),
+        system_id_offset=sysid_offset, home=_hinted("--home", _home, home), layout_ne_m=layout_ne, line_spacing_m=spacing,
+        profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_hinted("--param", _param, p) for p in params),
+        faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed, response=_hinted("--response", _response, response),
         estimate_errors=estimate_errors)
     on_event = None if quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     try:

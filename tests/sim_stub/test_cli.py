@@ -9,7 +9,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+from click.testing import CliRunner
+
 from sim_stub import Swarm, SwarmProcess, free_port_blocks
+from sim_stub.cli import main
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -31,6 +35,19 @@ def test_rejects_a_bad_layout_without_traceback():
     result = run_cli("--vehicles", "3", "--layout", "0,0;5,5")
     assert result.returncode == 2
     assert "expected 3 north,east pairs" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("args", [
+    ["--home", "nan,8.5,488"], ["--home", "47.4,8.5,inf"], ["--home", "91,8.5,488"], ["--layout", "line:nan"],
+    ["--layout", "0,0;nan,1;0,2"], ["--layout", "line:1e400"], ["--physics-hz", "nan"], ["--latency-ms", "inf"],
+    ["--loss-up", "nan"], ["--param", "MPC_XY_VEL_MAX=nan"], ["--fault", "1:gps_loss:after_s=inf"],
+], ids=lambda a: "=".join(a))
+def test_refuses_a_number_that_is_not_finite_naming_the_option(args: list[str]) -> None:
+    """Checked before anything binds a port or starts: exit 2, the option named, no traceback."""
+    result = CliRunner().invoke(main, ["--vehicles", "3", *args])
+    assert result.exit_code == 2, result.output
+    assert args[0] in result.output and "Traceback" not in result.output
+    assert not isinstance(result.exception, Exception) or isinstance(result.exception, SystemExit)
 
 
 def test_subprocess_serves_truth_faults_and_log_then_stops_cleanly(tmp_path):
