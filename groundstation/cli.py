@@ -17,7 +17,7 @@ import click
 from groundstation import __version__
 from groundstation.errors import GroundStationError, MissionErrors
 
-MISSION = click.argument("mission", type=click.Path(dir_okay=False, path_type=Path))
+MISSION = click.argument("mission", type=click.Path(path_type=Path))  # the loader refuses what is not a file
 
 
 @contextmanager
