@@ -233,6 +233,7 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
     times = np.arange(0.0, reference.duration_s + dt, dt)
     reported: set[tuple[str, int]] = set()
     previous = None if start_ne_m is None else np.asarray(start_ne_m, dtype=float)[None]
+    first = _formation_loc(mission)[1]  # mission time 0: the fleet assembles into the first formation
     for begin in range(0, len(times), _CHUNK):
         chunk = times[begin:begin + _CHUNK]
         samples = reference.sample(chunk)
@@ -241,7 +242,7 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
         for kind, k, issue in [*_obstacle_hits(mission, obstacles, slots, chunk),
                                *_fence_exits(mission, slots, chunk),
                                *_slot_conflicts(mission, slots, previous, chunk)]:
-            step = int(steps[k])
+            step = int(steps[k]) if chunk[k] > 0 else first
             if (kind, step) not in reported:
                 reported.add((kind, step))
                 yield Issue(_step_path_loc(mission, step), *issue)
