@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.mission.loader import load_mission, parse_mission
+from groundstation.errors import MissionErrors
+from groundstation.mission.loader import load_mission, parse_mission, summary_line
 from groundstation.mission.schema import FormationStep, GotoStep, HoldStep, TakeoffStep
 from groundstation.state import Role
 
@@ -51,3 +52,19 @@ steps:
     assert isinstance(goto, GotoStep) and goto.speed_mps == 2
     assert isinstance(hold, HoldStep) and hold.duration_s == 5
     assert rtl.kind == "rtl"
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=[p.stem for p in MISSIONS])
+def test_a_mission_is_flown_unless_offline_only_and_check_says_which(path: Path) -> None:
+    """``fly``, ``tui`` and ``simulate --vehicles`` load with ``flight=True``: the paper's scenarios (faster than
+    PX4 flies, vehicles 4 m apart at a 50-m minimum separation) are refused there, naming the key."""
+    mission = load_mission(path)
+    if not mission.offline_only:
+        assert load_mission(path, flight=True) == mission
+        assert "offline only" not in summary_line(mission)
+        return
+    assert "offline only" in summary_line(mission)
+    with pytest.raises(MissionErrors) as caught:
+        load_mission(path, flight=True)
+    assert [e.field for e in caught.value.errors] == ["offline_only"]
+    assert str(caught.value).startswith(f"{path}:")
