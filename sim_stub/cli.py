@@ -18,7 +18,6 @@ from sim_stub.geo import Geodetic
 from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
 from sim_stub.swarm import FAULTS, FaultSpec, PortInUseError, SwarmConfig, SwarmEngine
 
-
 T = TypeVar("T")
 MAX_OFFSET_M = 100_000.0
 """Largest layout offset or spacing, metres."""

@@ -8,7 +8,7 @@ slot inside the geofence, sampled along the reference.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,67 +237,79 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
     for begin in range(0, len(times), _CHUNK):
         chunk = times[begin:begin + _CHUNK]
         samples = reference.sample(chunk)
-        steps = samples.step_index
+        steps = np.where(chunk > 0, samples.step_index, first)
         slots = samples.slots_ne_m
-        for kind, k, issue in [*_obstacle_hits(mission, obstacles, slots, chunk),
-                               *_fence_exits(mission, slots, chunk),
-                               *_slot_conflicts(mission, slots, previous, chunk)]:
-            step = int(steps[k]) if chunk[k] > 0 else first
-            if (kind, step) not in reported:
-                reported.add((kind, step))
-                yield Issue(_step_path_loc(mission, step), *issue)
+        for kind, hit, describe in [_obstacle_hits(mission, obstacles, slots), _fence_exits(mission, slots),
+                                    _slot_conflicts(mission, slots, previous)]:
+            for k in _first_per_step(hit, steps):
+                if (kind, int(steps[k])) not in reported:
+                    reported.add((kind, int(steps[k])))
+                    yield Issue(_step_path_loc(mission, int(steps[k])), *describe(int(k), float(chunk[k])))
         previous = slots[-1:]
 
 
-def _obstacle_hits(mission: Mission, obstacles: Obstacles, slots: np.ndarray,
-                   times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:  # fmt: skip
+Finding = tuple[str, np.ndarray, Callable[[int, float], tuple[str, str]]]
+"""(kind, (T,) bool: a problem at sample k, describe(k, mission time) -> (message, expected))."""
+
+
+def _first_per_step(hit: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Indices of the first hit sample of each step."""
+    k = np.flatnonzero(hit)
+    return k[np.unique(steps[k], return_index=True)[1]]
+
+
+def _obstacle_hits(mission: Mission, obstacles: Obstacles, slots: np.ndarray) -> Finding:
     """Slots within a collision radius (leaders: plus ``limits.obstacle_margin_m``)."""
-    if not len(obstacles.centers_ne_m):
-        return
-    gap = np.linalg.norm(slots[:, :, None, :] - obstacles.centers_ne_m, axis=-1)  # (T, n, m)
     leader = np.zeros(len(mission.fleet), dtype=bool)
     leader[list(mission.leader_indices)] = True
+    gap = np.linalg.norm(slots[:, :, None, :] - obstacles.centers_ne_m, axis=-1)  # (T, n, m)
     need = obstacles.collision_radius_m + np.where(leader, mission.limits.obstacle_margin_m, 0.0)[:, None]
-    for k, slot, m in zip(*np.nonzero(gap < need), strict=True):
-        vehicle = mission.fleet[slot]
+    short = need - gap
+
+    def describe(k: int, t_s: float) -> tuple[str, str]:
+        slot, m = np.unravel_index(np.argmax(short[k]), short[k].shape)
         who = "leader" if leader[slot] else "follower slot of"
-        yield "obstacle", int(k), (
-            f"{who} {vehicle.system_id} passes {gap[k, slot, m]:.1f} m from obstacle {m} (at mission time "
-            f"{times[k]:.1f} s)", f"at least {need[slot, m]:g} m (collision radius"
-            + (" + limits.obstacle_margin_m)" if leader[slot] else ")"))
+        margin = " + limits.obstacle_margin_m" if leader[slot] else ""
+        message = (f"{who} {mission.fleet[slot].system_id} passes {gap[k, slot, m]:.1f} m from obstacle {m} (at "
+                   f"mission time {t_s:.1f} s)")
+        return message, f"at least {need[slot, m]:g} m (collision radius{margin})"
+
+    return "obstacle", (short > 0).any(axis=(1, 2)), describe
 
 
-def _fence_exits(mission: Mission, slots: np.ndarray, times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:
+def _fence_exits(mission: Mission, slots: np.ndarray) -> Finding:
     fence = geofence(mission)
     if fence is None:
-        return
+        return "fence", np.zeros(len(slots), dtype=bool), lambda k, t_s: ("", "")
     down = np.full((*slots.shape[:2], 1), -mission.altitude_m)
-    inside = inside_geofence(np.concatenate([slots, down], axis=-1), fence)
-    for k, slot in zip(*np.nonzero(~inside), strict=True):
-        yield "fence", int(k), (f"the slot of vehicle {mission.fleet[slot].system_id} leaves the geofence "
-                                f"(at mission time {times[k]:.1f} s)", "the whole path inside the geofence")
+    outside = ~inside_geofence(np.concatenate([slots, down], axis=-1), fence)
+
+    def describe(k: int, t_s: float) -> tuple[str, str]:
+        vehicle = mission.fleet[int(np.argmax(outside[k]))]
+        return (f"the slot of vehicle {vehicle.system_id} leaves the geofence (at mission time {t_s:.1f} s)",
+                "the whole path inside the geofence")
+
+    return "fence", outside.any(axis=1), describe
 
 
-def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None,
-                    times: np.ndarray) -> Iterator[tuple[str, int, tuple[str, str]]]:  # fmt: skip
-    """Two slots closer than ``limits.min_separation_m`` at any time, straight lines between samples (the first
-    interval from ``previous``, the start positions or the last sample of the chunk before)."""
-    n = slots.shape[1]
-    if n < 2:
-        return
-    path = slots if previous is None else np.concatenate([previous, slots])
-    i, j = np.triu_indices(n, 1)
-    rel = path[:, i] - path[:, j]  # (T', P, 2)
-    gaps = segment_gaps(rel[:-1], rel[1:] - rel[:-1]) if len(rel) > 1 else np.linalg.norm(rel, axis=-1)
+def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None) -> Finding:
+    """Two slots closer than ``limits.min_separation_m`` between sample k - 1 (``previous`` before the first: the
+    start positions or the chunk before) and sample k, on straight lines."""
+    i, j = np.triu_indices(slots.shape[1], 1)
+    rel = slots[:, i] - slots[:, j]  # (T, P, 2)
+    before = np.concatenate([rel[:1] if previous is None else previous[:, i] - previous[:, j], rel[:-1]])
+    gaps = segment_gaps(before, rel - before)  # (T, P)
     need = mission.limits.min_separation_m
-    for k in np.flatnonzero((gaps < need).any(axis=1)):
+
+    def describe(k: int, t_s: float) -> tuple[str, str]:
         p = int(np.argmin(gaps[k]))
-        at = int(min(k + (previous is None), len(times) - 1)) if len(rel) > 1 else int(k)
         a, b = mission.fleet[i[p]].system_id, mission.fleet[j[p]].system_id
-        when = ("on the way from their start positions to the first formation" if times[at] == 0.0
-                else f"by mission time {times[at]:.1f} s")
-        yield "separation", at, (f"the slots of vehicles {a} and {b} come {gaps[k, p]:.2f} m apart ({when})",
-                                 f"at least limits.min_separation_m = {need:g} m")
+        when = ("on the way from their start positions to the first formation" if t_s == 0.0
+                else f"by mission time {t_s:.1f} s")
+        return (f"the slots of vehicles {a} and {b} come {gaps[k, p]:.2f} m apart ({when})",
+                f"at least limits.min_separation_m = {need:g} m")
+
+    return "separation", (gaps < need).any(axis=1), describe
 
 
 def _step_path_loc(mission: Mission, index: int) -> Loc:

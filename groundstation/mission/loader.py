@@ -177,7 +177,7 @@ def _walk(node: yaml.Node, loc: Loc, lines: dict[Loc, int]) -> Iterator[tuple[Lo
             key = key_node.value
             child = (*loc, key)
             if key in seen:
-                yield child, f"duplicate key {ascii(key)}", line, None
+                yield child, f"duplicate key {key!a}", line, None
             seen.add(key)
             lines[child] = line
             yield from _walk(value_node, child, lines)
