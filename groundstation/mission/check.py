@@ -293,13 +293,14 @@ def _fence_exits(mission: Mission, slots: np.ndarray) -> Finding:
 
 
 def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None) -> Finding:
-    """Two slots closer than ``limits.min_separation_m`` between sample k - 1 (``previous`` before the first: the
+    """Two slots closer than ``limits.min_separation_m + limits.estimate_margin_m`` (what the reference's changes
+    keep: the vehicles' estimates stray from the truth) between sample k - 1 (``previous`` before the first: the
     start positions or the chunk before) and sample k, on straight lines."""
     i, j = np.triu_indices(slots.shape[1], 1)
     rel = slots[:, i] - slots[:, j]  # (T, P, 2)
     before = np.concatenate([rel[:1] if previous is None else previous[:, i] - previous[:, j], rel[:-1]])
     gaps = segment_gaps(before, rel - before)  # (T, P)
-    need = mission.limits.min_separation_m
+    need = mission.limits.min_separation_m + mission.limits.estimate_margin_m
 
     def describe(k: int, t_s: float) -> tuple[str, str]:
         p = int(np.argmin(gaps[k]))
@@ -307,7 +308,7 @@ def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | 
         when = ("on the way from their start positions to the first formation" if t_s == 0.0
                 else f"by mission time {t_s:.1f} s")
         return (f"the slots of vehicles {a} and {b} come {gaps[k, p]:.2f} m apart ({when})",
-                f"at least limits.min_separation_m = {need:g} m")
+                f"at least limits.min_separation_m + limits.estimate_margin_m = {need:g} m")
 
     return "separation", (gaps < need).any(axis=1), describe
 

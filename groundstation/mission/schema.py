@@ -265,8 +265,9 @@ class SimSetup(StrictModel):
     """Home of the first vehicle; default: the mission origin, else PX4 SITL's default home."""
     start_offsets_ne_m: list[PointNE] | None = Field(None, max_length=MAX_VEHICLES)
     """Start of each vehicle relative to ``home`` (north_m, east_m), one per fleet entry; default: a row."""
-    start_spacing_m: Real = Field(4.0, gt=0, le=1000)
-    """Spacing of the default row of start positions (eastwards), metres."""
+    start_spacing_m: Real = Field(6.0, gt=0, le=1000)
+    """Spacing of the default row of start positions (eastwards), metres (6: the default square and triangle
+    assemble from it at the default minimum separation plus estimate margin)."""
 
 
 class Simulation(StrictModel):
