@@ -1,9 +1,12 @@
 """Semantic checks of a validated mission: what pydantic alone cannot see.
 
 Fleet (unique ids and ports, leaders), step order (take off before moving), speeds and altitudes within the
-limits, formations feasible for the fleet (``core.make_formation``'s own FormationError text), and the planned
-path: every leader slot clear of the obstacles' collision radii (plus ``limits.obstacle_margin_m``) and every
-slot inside the geofence, sampled along the reference.
+limits, what PX4 flies (speed, acceleration, a designable position loop; not for ``offline_only`` missions),
+formations feasible for the fleet (``core.make_formation``'s own FormationError text), the start positions (the
+emulator's layout: apart and clear of the obstacles, ``start_problem``, which the station also asks of the real
+positions before it arms), and the whole planned reference from those starts, as ``fly`` builds it: slots apart
+through every change, leader slots clear of the collision radii plus ``limits.obstacle_margin_m``, follower slots
+outside them, every slot inside the geofence.
 """
 
 from __future__ import annotations
@@ -220,7 +223,7 @@ def _parse_field(field: str | None) -> Loc:
     return tuple(loc)
 
 
-_CHUNK = 2000  # samples of the reference checked at once (bounds the memory: T x n x n)
+_CHUNK = 500  # samples of the reference checked at once (bounds the memory: T x n x obstacles, T x pairs)
 
 
 def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
@@ -262,16 +265,17 @@ def _obstacle_hits(mission: Mission, obstacles: Obstacles, slots: np.ndarray) ->
     """Slots within a collision radius (leaders: plus ``limits.obstacle_margin_m``)."""
     leader = np.zeros(len(mission.fleet), dtype=bool)
     leader[list(mission.leader_indices)] = True
-    gap = np.linalg.norm(slots[:, :, None, :] - obstacles.centers_ne_m, axis=-1)  # (T, n, m)
+    diff = slots[:, :, None, :] - obstacles.centers_ne_m
+    gap2 = np.einsum("tnmk,tnmk->tnm", diff, diff)  # (T, n, m) squared distances
     need = obstacles.collision_radius_m + np.where(leader, mission.limits.obstacle_margin_m, 0.0)[:, None]
-    short = need - gap
+    short = need**2 - gap2
 
     def describe(k: int, t_s: float) -> tuple[str, str]:
-        slot, m = np.unravel_index(np.argmax(short[k]), short[k].shape)
+        slot, m = np.unravel_index(np.argmax(short[k] / need**2), short[k].shape)
         who = "leader" if leader[slot] else "follower slot of"
         margin = " + limits.obstacle_margin_m" if leader[slot] else ""
-        message = (f"{who} {mission.fleet[slot].system_id} passes {gap[k, slot, m]:.1f} m from obstacle {m} (at "
-                   f"mission time {t_s:.1f} s)")
+        message = (f"{who} {mission.fleet[slot].system_id} passes {np.sqrt(gap2[k, slot, m]):.1f} m from obstacle "
+                   f"{m} (at mission time {t_s:.1f} s)")
         return message, f"at least {need[slot, m]:g} m (collision radius{margin})"
 
     return "obstacle", (short > 0).any(axis=(1, 2)), describe
