@@ -16,14 +16,13 @@ from groundstation.core.apf import (
 )
 from groundstation.core.control import (
     ControlParams,
-    ControlStep,
     clamp_norm,
     clamp_speed,
     control_accel,
-    control_step,
     integrate,
     velocity_command,
 )
+from groundstation.core.control_step import ControlStep
 from groundstation.core.formation import (
     PAPER_EDGES_6,
     SHAPES,
@@ -59,7 +58,6 @@ __all__ = [
     "clamp_norm",
     "clamp_speed",
     "control_accel",
-    "control_step",
     "geodetic_to_ned",
     "inside_geofence",
     "integrate",

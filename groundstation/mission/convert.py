@@ -24,7 +24,7 @@ def control_params(mission: Mission, mass_kg: float = 1.0, **overrides: float | 
         "v_min_mps": lim.min_speed_mps, "v_max_mps": lim.max_speed_mps, "leader_speed_mps": lim.max_speed_mps,
         "a_max_mps2": lim.max_accel_mps2, "separation_enabled": g.separation_gain > 0,
         "separation_min_m": lim.min_separation_m,
-        "separation_influence_m": lim.separation_influence_m or 3.0 * lim.min_separation_m,
+        "separation_influence_m": lim.separation_influence_m,  # None: core's default multiple of the minimum
         "separation_gain": g.separation_gain,
     }
     return ControlParams(**{**fields, **overrides})

@@ -36,6 +36,8 @@ PointNE = tuple[float, float]
 
 Shape = Literal[SHAPES]  # type: ignore[valid-type]
 
+_CORE = ControlParams()  # the control core's defaults: the one place of the gains' and limits' default values
+
 
 class StrictModel(BaseModel):
     """Base of every mission model: frozen, unknown keys refused with the list of allowed keys."""
@@ -95,24 +97,24 @@ class Vehicle(StrictModel):
 class Gains(StrictModel):
     """Control gains of the formation law (Zhang et al. 2024, Eqs. 4, 8, 10; ``core.ControlParams``)."""
 
-    kp: float = Field(0.5, gt=0)
+    kp: float = Field(_CORE.kp, gt=0)
     """Follower position gain k_p on stress-weighted slot errors, 1/s^2."""
-    kv: float = Field(2.0, gt=0)
+    kv: float = Field(_CORE.kv, gt=0)
     """Follower velocity gain k_v on stress-weighted slot velocity errors, 1/s."""
-    leader_kp: float = Field(1.0, gt=0)
+    leader_kp: float = Field(_CORE.leader_kp, gt=0)
     """Leader position gain toward its slot, 1/s^2 (the paper has no leader law)."""
-    leader_kv: float = Field(2.0, gt=0)
+    leader_kv: float = Field(_CORE.leader_kv, gt=0)
     """Leader velocity gain toward its slot velocity, 1/s."""
-    beta1: float = Field(30.0, ge=0)
+    beta1: float = Field(_CORE.beta1, ge=0)
     """Obstacle repulsion gain beta_1, m/s^2 per unit mass: |F| = beta_1 (1/s - 1)^2 across the influence band."""
-    zeta1: float = Field(0.05, ge=0)
+    zeta1: float = Field(_CORE.zeta1, ge=0)
     """Rotational force gain zeta_1: |F_rot| = zeta_1 |F_rep| (0 switches the rotational force off)."""
-    eta1: float = Field(1.0, gt=0)
+    eta1: float = Field(_CORE.eta1, gt=0)
     """Rotational force range: active within eta_1 times the influence radius."""
-    rotation_rule: Literal[ROTATION_RULES] = ControlParams().rotation_rule  # type: ignore[valid-type]
+    rotation_rule: Literal[ROTATION_RULES] = _CORE.rotation_rule  # type: ignore[valid-type]
     """How the rotational force picks its turning side (``core.apf``): ``clockwise``, ``counterclockwise`` (every
     obstacle turns the vehicle the same way: escapes overlapping obstacles) or ``paper`` (toward the target's side)."""
-    separation_gain: float = Field(30.0, ge=0)
+    separation_gain: float = Field(_CORE.separation_gain, ge=0)
     """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
 
 
@@ -144,13 +146,13 @@ class VehicleResponse(StrictModel):
 class Limits(StrictModel):
     """Safety limits; the station and the simulator enforce them, ``check`` tests the plan against them."""
 
-    max_speed_mps: float = Field(5.0, gt=0)
+    max_speed_mps: float = Field(_CORE.v_max_mps, gt=0)
     """Largest horizontal speed commanded to any vehicle, m/s."""
-    min_speed_mps: float = Field(0.0, ge=0)
+    min_speed_mps: float = Field(_CORE.v_min_mps, ge=0)
     """Smallest speed of a moving follower, m/s (the paper's v_min; 0 = none)."""
-    max_accel_mps2: float = Field(3.0, gt=0)
+    max_accel_mps2: float = Field(_CORE.a_max_mps2, gt=0)
     """Largest horizontal acceleration commanded, m/s^2."""
-    min_separation_m: float = Field(2.0, gt=0)
+    min_separation_m: float = Field(_CORE.separation_min_m, gt=0)
     """Smallest allowed horizontal distance between two vehicles, metres (the separation force is unbounded there)."""
     estimate_margin_m: float = Field(1.5, ge=0, le=20)
     """Distance the safety filter and the formation changes keep beyond ``min_separation_m`` and every collision

@@ -131,7 +131,7 @@ OVERLAPPING = Obstacles(np.array([[0.0, -1.5], [0.0, 1.5]]), np.array([2.0, 2.0]
 def test_rotational_force_escapes_local_minimum(obstacles):
     stuck, _ = _fly_leader(obstacles, ControlParams(zeta1=0.0))
     assert stuck > 15.0  # stalls in front of the obstacles (the slot is 15 m behind their centre)
-    for params in (ControlParams(), ControlParams(zeta1=0.05)):
+    for params in (ControlParams(), ControlParams(zeta1=0.5)):
         miss, clearance = _fly_leader(obstacles, params)
         assert miss < 0.1
         assert clearance > 0.5
@@ -157,17 +157,28 @@ def _swap_line(params):
     return closest, np.abs(pos - slots).max()
 
 
+# a separation band that fits between 5-m slots and is longer than the braking distance at 3 m/s
+SEPARATION_5M = {
+    "separation_min_m": 1.5,
+    "separation_influence_m": 4.0,
+    "v_max_mps": 3.0,
+    "leader_speed_mps": 3.0,
+}
+
+
 def test_separation_safety_net_keeps_vehicles_apart():
-    params = ControlParams()
+    params = ControlParams(**SEPARATION_5M)
     closest, error = _swap_line(params)
     assert closest > params.separation_min_m
     assert error < 0.1
-    unsafe, _ = _swap_line(ControlParams(separation_enabled=False))
+    unsafe, _ = _swap_line(ControlParams(**SEPARATION_5M, separation_enabled=False))
     assert unsafe < params.separation_min_m
 
 
 def test_speed_and_acceleration_limits():
-    params = ControlParams(v_min_mps=1.0, v_max_mps=4.0, leader_speed_mps=2.0, a_max_mps2=3.0)
+    params = ControlParams(
+        v_min_mps=1.0, v_max_mps=4.0, leader_speed_mps=2.0, a_max_mps2=3.0, separation_influence_m=4.0
+    )
     lead = np.array([True, False, False, False])
     vel = np.array([[0.0, 3.0], [0.0, 10.0], [0.1, 0.0], [0.0, 0.0]])
     cmd = velocity_command(vel, np.zeros((4, 2)), 0.05, params, lead)

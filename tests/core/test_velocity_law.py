@@ -51,8 +51,8 @@ def centre_profile(t_s: float, speed_mps: float = 2.0, accel_mps2: float = 1.0, 
 def fly(law_model: VehicleModel, plant: VehicleModel, duration_s: float = 40.0, seed: int = 0):
     """Fly the square (3 leaders, 1 follower) through the dash; returns (t, speed, max slot error) per tick."""
     formation = make_formation("square", 4, 5.0)
-    law = VelocityLaw(formation, Obstacles.empty(), ControlParams(v_max_mps=5.0, leader_speed_mps=5.0),
-                      gains_for(law_model))  # fmt: skip
+    params = ControlParams(v_max_mps=5.0, leader_speed_mps=5.0, separation_min_m=1.5, separation_influence_m=4.0)
+    law = VelocityLaw(formation, Obstacles.empty(), params, gains_for(law_model))
     rng = np.random.default_rng(seed)
     start = slot_positions_ne(formation, np.zeros(2), 0.0) + rng.normal(0.0, 0.3, (4, 2))
     state = PX4State(start, np.zeros((4, 2)), np.zeros((4, 2)), np.zeros((4, 2)))
