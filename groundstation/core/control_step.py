@@ -150,14 +150,8 @@ class ControlStep:
         n = self.n
         return self._y[1, n : 2 * n].copy(), self._y[1, :n].copy()
 
-    def run(
-        self,
-        pos_ne_m: np.ndarray,
-        vel_ne_mps: np.ndarray,
-        slot_pos_ne_m: np.ndarray,
-        slot_vel_ne_mps: np.ndarray,
-        dt_s: float,
-    ) -> None:
+    def run(self, pos_ne_m: np.ndarray, vel_ne_mps: np.ndarray, slot_pos_ne_m: np.ndarray,
+            slot_vel_ne_mps: np.ndarray, dt_s: float) -> None:  # fmt: skip
         """Fill ``pos_ne_m``/``vel_ne_mps`` (T, n, 2) from their first rows by T - 1 ``advance`` steps along the
         slots (T - 1 or more, n, 2) (the offline simulator's loop, without per-step allocations)."""
         steps = pos_ne_m.shape[0] - 1
@@ -227,9 +221,8 @@ class ControlStep:
 
         def per_point(sep_value: float, obstacle_values: np.ndarray, last: float) -> np.ndarray:
             column = np.concatenate([np.full(n_sep, sep_value), obstacle_values, [last]])
-            return np.repeat(
-                column[:, None], n, axis=1
-            )  # (k + 1, n): the work's shape (broadcasting is slower)
+            # (k + 1, n): the work's shape (faster than broadcasting)
+            return np.repeat(column[:, None], n, axis=1)
 
         # per pair: q = max(band / max(d - rc, S_MIN band) - 1, 0) = max(1/s - 1, 0); the last row (formation
         # term, d = |a0|) gets rc = 0, floor = band = a_max and no "- 1": q = a_max / max(|a0|, a_max), its limit
@@ -243,7 +236,7 @@ class ControlStep:
             [np.full(n_sep, params.separation_gain / params.mass_kg), np.full(m, obstacle_gain), [1.0]]
         ).astype(np.complex128)
         t = np.empty((k + 1, n))
-        self._acc = acc = np.empty(n, dtype=np.complex128)
+        acc = np.empty(n, dtype=np.complex128)
         self._work = (
             self._h,
             c.view(np.float64).reshape(n * (k + 1), 2),  # the work as real rows
@@ -264,12 +257,8 @@ class ControlStep:
         self._a_max = np.full(n, params.a_max_mps2)
         self._v_min_fused = (
             self._v_min if np.any(self._v_min) else None
-        )  # None: no lower limit (one call less)
-        self._s, self._v_raw, self._p_step = (
-            np.empty(n),
-            np.empty(n, dtype=complex),
-            np.empty(n, dtype=complex),
-        )
+        )  # None: no lower limit, one call less
+        self._s, self._v_raw, self._p_step = np.empty(n), np.empty(n, complex), np.empty(n, complex)
         self._acc_ne, self._s_col = acc.view(np.float64).reshape(n, 2), self._s[:, None]
         self._step_views = (yc[0], yc[0, :n], yc[0, n : 2 * n], yc[1, :n], yc[1, n : 2 * n])
 
