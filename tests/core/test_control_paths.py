@@ -4,15 +4,8 @@ law's numbers (``control_accel`` + ``integrate``), and returns fresh arrays."""
 import numpy as np
 import pytest
 
-from groundstation.core import (
-    ControlParams,
-    ControlStep,
-    Obstacles,
-    control_accel,
-    integrate,
-    make_formation,
-    slot_positions_ne,
-)
+from groundstation.core import ControlParams, ControlStep, Obstacles, make_formation, slot_positions_ne
+from groundstation.core.control import control_accel, integrate
 from groundstation.errors import FormationError
 
 
