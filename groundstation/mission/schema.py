@@ -69,6 +69,8 @@ PointNE = tuple[Coord, Coord]
 
 Shape = Literal[SHAPES]  # type: ignore[valid-type]
 
+_CORE = ControlParams()  # the control core's defaults: the one place of the gains' and limits' default values
+
 
 class StrictModel(BaseModel):
     """Base of every mission model: frozen, unknown keys refused with the list of allowed keys."""
@@ -129,24 +131,24 @@ class Vehicle(StrictModel):
 class Gains(StrictModel):
     """Control gains of the formation law (Zhang et al. 2024, Eqs. 4, 8, 10; ``core.ControlParams``)."""
 
-    kp: Real = Field(0.5, gt=0, le=25)
+    kp: Real = Field(_CORE.kp, gt=0, le=25)
     """Follower position gain k_p on stress-weighted slot errors, 1/s^2."""
-    kv: Real = Field(2.0, gt=0, le=25)
+    kv: Real = Field(_CORE.kv, gt=0, le=25)
     """Follower velocity gain k_v on stress-weighted slot velocity errors, 1/s."""
-    leader_kp: Real = Field(1.0, gt=0, le=25)
+    leader_kp: Real = Field(_CORE.leader_kp, gt=0, le=25)
     """Leader position gain toward its slot, 1/s^2 (the paper has no leader law)."""
-    leader_kv: Real = Field(2.0, gt=0, le=25)
+    leader_kv: Real = Field(_CORE.leader_kv, gt=0, le=25)
     """Leader velocity gain toward its slot velocity, 1/s."""
-    beta1: Real = Field(30.0, ge=0, le=1000)
+    beta1: Real = Field(_CORE.beta1, ge=0, le=1000)
     """Obstacle repulsion gain beta_1, m/s^2 per unit mass: |F| = beta_1 (1/s - 1)^2 across the influence band."""
-    zeta1: Real = Field(0.05, ge=0, le=10)
+    zeta1: Real = Field(_CORE.zeta1, ge=0, le=10)
     """Rotational force gain zeta_1: |F_rot| = zeta_1 |F_rep| (0 switches the rotational force off)."""
-    eta1: Real = Field(1.0, gt=0, le=10)
+    eta1: Real = Field(_CORE.eta1, gt=0, le=10)
     """Rotational force range: active within eta_1 times the influence radius."""
-    rotation_rule: Literal[ROTATION_RULES] = ControlParams().rotation_rule  # type: ignore[valid-type]
+    rotation_rule: Literal[ROTATION_RULES] = _CORE.rotation_rule  # type: ignore[valid-type]
     """How the rotational force picks its turning side (``core.apf``): ``clockwise``, ``counterclockwise`` (every
     obstacle turns the vehicle the same way: escapes overlapping obstacles) or ``paper`` (toward the target's side)."""
-    separation_gain: Real = Field(30.0, ge=0, le=1000)
+    separation_gain: Real = Field(_CORE.separation_gain, ge=0, le=1000)
     """Gain of the vehicle-vehicle repulsion safety net, m/s^2 per unit mass (0 switches it off)."""
 
 
@@ -178,13 +180,13 @@ class VehicleResponse(StrictModel):
 class Limits(StrictModel):
     """Safety limits; the station and the simulator enforce them, ``check`` tests the plan against them."""
 
-    max_speed_mps: Real = Field(5.0, gt=0, le=100)
+    max_speed_mps: Real = Field(_CORE.v_max_mps, gt=0, le=100)
     """Largest horizontal speed commanded to any vehicle, m/s."""
-    min_speed_mps: Real = Field(0.0, ge=0, le=100)
+    min_speed_mps: Real = Field(_CORE.v_min_mps, ge=0, le=100)
     """Smallest speed of a moving follower, m/s (the paper's v_min; 0 = none)."""
-    max_accel_mps2: Real = Field(3.0, gt=0, le=50)
+    max_accel_mps2: Real = Field(_CORE.a_max_mps2, gt=0, le=50)
     """Largest horizontal acceleration commanded, m/s^2."""
-    min_separation_m: Real = Field(2.0, gt=0, le=100)
+    min_separation_m: Real = Field(_CORE.separation_min_m, gt=0, le=100)
     """Smallest allowed horizontal distance between two vehicles, metres (the separation force is unbounded there)."""
     estimate_margin_m: Real = Field(1.5, ge=0, le=20)
     """Distance the safety filter and the formation changes keep beyond ``min_separation_m`` and every collision
