@@ -3,7 +3,7 @@ per-vehicle response lags and packet loss; judged on the emulator's truth.
 
 Per trial (all drawn from ``--seed`` and the trial number, so every trial is reproducible on its own):
 
-- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 2.5 m apart (``MIN_GAP_M``; the emulator's
+- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 3 m apart (``MIN_GAP_M``; the emulator's
   layout and the mission's start: ``sim.start_offsets_ne_m``, ``start_center_ne_m`` = their centroid, explicit
   ``origin``);
 - steps: takeoff, a first formation (square / triangle / line, heading 0-360 deg, spacing 4-8 m), 6 s to assemble
@@ -55,10 +55,11 @@ from groundstation.sim.lockstep import LockstepResult, run_lockstep
 from sim_stub import PX4_HOME, SwarmConfig, SwarmEngine
 
 FIELD_M = 20.0
-# PX4's take-off holds each vehicle's *estimated* position and the truth drifts with the estimate error (0.15-0.2
-# m RMS per axis, steps.csv): two vehicles' relative drift reaches ~1 m at 4 sigma, before the station steers
-# anything. With starts 2 m apart and a 1.5 m minimum, 1 trial in 200 breached during take-off (seed 2, trial 25)
-MIN_GAP_M = 2.5
+# start layouts at least what ``check`` demands (``start_problem``: limits.min_separation_m + estimate_margin_m,
+# 1.5 + 1.5 m): PX4's take-off holds each vehicle's *estimated* position and the truth drifts with the estimate
+# error, before the station steers anything (starts 2 m apart breached at 1.47 m, seed 2 trial 25; 2.7 m apart came
+# to 1.55 m, seed 1 trial 184)
+MIN_GAP_M = 3.0
 SHAPES = ("square", "triangle", "line")
 CHANGES = 4
 LAG_RANGE_S = (0.25, 1.5)

@@ -53,6 +53,7 @@ WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
 NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
+START_TOLERANCE_M = 0.2  # measured start positions may fall this short of the required pair distance
 
 
 class Station:
@@ -640,8 +641,10 @@ class Station:
         await self.takeoff(None, altitude_m)
 
     def _start_problem(self) -> str | None:
-        """Why the vehicles' real positions forbid a take-off (too close together, inside an obstacle), or None."""
-        return start_problem(self.mission, self._positions()[:, :2], self._guidance.obstacles_core)
+        """Why the vehicles' real positions forbid a take-off (too close together, inside an obstacle), or None
+        (``START_TOLERANCE_M`` for GPS scatter at rest: a row laid out at exactly the planned distance flies)."""
+        return start_problem(self.mission, self._positions()[:, :2], self._guidance.obstacles_core,
+                             tolerance_m=START_TOLERANCE_M)
 
     async def _disarm_if_armed(self, system_id: int) -> None:
         tel = self.link.telemetry(system_id)

@@ -76,20 +76,28 @@ def check_mission(mission: Mission) -> list[Issue]:
     return [*_path(mission, reference, obstacles, first)]
 
 
-START_EXPECTED = "start positions distinct, limits.min_separation_m apart and clear of every obstacle"
+START_EXPECTED = ("start positions distinct, limits.min_separation_m + limits.estimate_margin_m apart and clear of "
+                  "every obstacle")
 
 
-def start_problem(mission: Mission, positions_ne_m: np.ndarray, obstacles: Obstacles) -> str | None:
+def start_problem(mission: Mission, positions_ne_m: np.ndarray, obstacles: Obstacles,
+                  tolerance_m: float = 0.0) -> str | None:
     """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
-    two vehicles closer than ``limits.min_separation_m``, or one within an obstacle's collision radius plus
-    ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's layout, the station of
-    the vehicles' real positions before it arms."""
+    two vehicles closer than ``limits.min_separation_m + limits.estimate_margin_m``, or one within an obstacle's
+    collision radius plus ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's
+    layout, the station of the vehicles' real positions before it arms.
+
+    Why the estimate margin: PX4's take-off (AUTO.TAKEOFF, which the station cannot steer) holds each vehicle's
+    *estimated* position, so the truth drifts with the EKF's error; two vehicles 2.7 m apart came 1.55 m apart by
+    the end of the climb in the Monte Carlo (seed 1, trial 184), two 2.0 m apart 1.47 m (seed 2, trial 25). The
+    margin is the one the safety filter keeps in flight for the same errors. ``tolerance_m``: measured positions
+    (the station's) may fall short of the pair distance by this much (GPS scatter at rest)."""
     pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
     ids = [v.system_id for v in mission.fleet]
-    need = mission.limits.min_separation_m
+    need = mission.limits.min_separation_m + mission.limits.estimate_margin_m
     i, j = np.triu_indices(len(pos), 1)
     gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
-    close = np.flatnonzero(gaps < need)
+    close = np.flatnonzero(gaps < need - tolerance_m)
     if close.size:
         k = close[np.argmin(gaps[close])]
         return f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart (less than {need:g} m)"
