@@ -165,6 +165,8 @@ def config_to_args(config: SwarmConfig) -> list[str]:
         args += ["--layout", ";".join(f"{n},{e}" for n, e in config.layout_ne_m)]
     else:
         args += ["--layout", f"line:{config.line_spacing_m}"]
+    if config.ground_alt_m is not None:
+        args += ["--ground-alt", ",".join(str(up) for up in config.ground_alt_m)]
     for name, value in config.params.items():
         args += ["--param", f"{name}={value}"]
     for spec in config.faults:

@@ -37,6 +37,19 @@ def _layout(value: str, count: int) -> tuple[list[tuple[float, float]] | None, f
     return [(p[0], p[1]) for p in points], 0.0
 
 
+def _ground_alt(value: str | None, count: int) -> list[float] | None:
+    """'UP,UP,...': each vehicle's ground altitude above the first home, metres."""
+    if value is None:
+        return None
+    try:
+        ups = [float(x) for x in value.split(",")]
+    except ValueError:
+        raise click.BadParameter("expected UP,UP,... in metres", param_hint="--ground-alt") from None
+    if len(ups) != count:
+        raise click.BadParameter(f"expected {count} altitudes, got {len(ups)}", param_hint="--ground-alt")
+    return ups
+
+
 def _param(value: str) -> tuple[str, float]:
     name, _, raw = value.partition("=")
     if name not in px4.PARAMS:
@@ -95,6 +108,8 @@ def _fault(value: str) -> FaultSpec:
 @click.option("--home", default="47.397742,8.545594,488.0", show_default=True, help="first home LAT,LON,ALT")
 @click.option("--layout", default="line:3", show_default=True,
               help="start positions: line:SPACING (metres east) or N,E;N,E;... per vehicle")
+@click.option("--ground-alt", default=None,
+              help="ground (home) altitude of each vehicle above the first home, metres: UP,UP,... (default: 0)")
 @click.option("--rates", type=click.Choice(["px4", "light"]), default="px4", show_default=True,
               help="telemetry profile: px4 (position 50 Hz) or light (10 Hz)")
 @click.option("--response", default=DEFAULT_RESPONSE, show_default=True, envvar="SIM_STUB_RESPONSE",
@@ -119,7 +134,7 @@ def _fault(value: str) -> FaultSpec:
 @click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter and estimate errors")
 @click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
 def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
-         rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
+         ground_alt: str | None, rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
          params: tuple[str, ...], faults: tuple[str, ...],
          loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
          truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool) -> None:
@@ -127,6 +142,7 @@ def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset
     if sysid_offset + vehicles > 250:
         raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
     layout_ne, spacing = _layout(layout, vehicles)
+    ground = _ground_alt(ground_alt, vehicles)
     specs = [_fault(f) for f in faults]
     if loss_up or loss_down:
         specs.append(FaultSpec(0, "packet_loss", {"up_pct": loss_up, "down_pct": loss_down}))
@@ -135,6 +151,7 @@ def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset
     config = SwarmConfig(
         count=vehicles, gcs_base_port=gcs_base_port, vehicle_base_port=vehicle_base_port,
         system_id_offset=sysid_offset, home=_home(home), layout_ne_m=layout_ne, line_spacing_m=spacing,
+        ground_alt_m=ground,
         profile=rates, physics_hz=physics_hz, gps_lock_delay_s=gps_delay, params=dict(_param(p) for p in params),
         faults=specs, truth_log=truth_log, truth_log_hz=truth_log_hz, seed=seed, response=_response(response),
         estimate_errors=estimate_errors)

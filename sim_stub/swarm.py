@@ -69,6 +69,9 @@ class SwarmConfig:
     home: Geodetic = PX4_HOME  # first vehicle's home; origin of the common NED frame
     layout_ne_m: list[tuple[float, float]] | None = None  # per-vehicle (north, east) start offsets
     line_spacing_m: float = 3.0  # default layout: a line to the east
+    # Per-vehicle ground (home) altitude above the first home, metres up: fields are not flat and GPS altitudes
+    # scatter by metres (each vehicle's take-off, hold and RTL are relative to its own home, as in PX4).
+    ground_alt_m: list[float] | None = None
     profile: str = "px4"  # telemetry rates: "px4" or "light"
     physics_hz: float = 100.0
     gps_lock_delay_s: float = 0.0
@@ -112,6 +115,13 @@ class SwarmConfig:
             return list(self.layout_ne_m)
         return [(0.0, i * self.line_spacing_m) for i in range(self.count)]
 
+    def start_ned_m(self) -> np.ndarray:
+        """(N, 3) start position of each vehicle in the common NED frame (down = minus its ground altitude)."""
+        ground = [0.0] * self.count if self.ground_alt_m is None else list(self.ground_alt_m)
+        if len(ground) != self.count:
+            raise ValueError(f"ground_alt_m has {len(ground)} altitudes for {self.count} vehicles")
+        return np.array([[north, east, -up] for (north, east), up in zip(self.start_ne_m(), ground)], dtype=float)
+
 
 FAULTS = (
     "packet_loss", "latency", "link_down", "link_up", "telemetry_freeze", "telemetry_unfreeze", "gps_loss",
@@ -146,7 +156,7 @@ class SwarmEngine:
         self._t0 = time.monotonic()
         self.events: deque[tuple[float, int, str]] = deque(maxlen=5000)
         n = config.count
-        start = np.array([[north, east, 0.0] for north, east in config.start_ne_m()], dtype=float)
+        start = config.start_ned_m()
         self._ground_down_m = start[:, 2].copy()
         self.responses = config.responses()
         # The setpoint history spans the px4 loop's dead time with one new setpoint per tick, with margin.
@@ -175,7 +185,8 @@ class SwarmEngine:
             self._parsers.append(Parser())
             send = self._sender(i)
             vehicle = Vehicle(sysid, local_frame(start[i], config.home), send, self._log, config.params,
-                              now, config.gps_lock_delay_s, self.responses[i])
+                              now, config.gps_lock_delay_s, self.responses[i],
+                              random.Random(None if config.seed is None else config.seed * 1000 + sysid))
             telemetry = Telemetry(vehicle, config.profile, send, self._framers[i].fields_framer,
                                   self._outboxes[i].add, now)
             vehicle.streams = telemetry

@@ -13,7 +13,8 @@ from sim_stub.vehicle import Vehicle
 M = mavlink
 Encoder = Callable[[Vehicle, float], "mavlink.MAVLink_message | None"]
 
-#: Stream rates (Hz) per profile. "px4" follows PX4 SITL's onboard/API link as measured at the client.
+#: Stream rates (Hz) per profile. "px4": PX4 SITL's API link as measured at the client, on the ground and in
+#: offboard alike (tests/data/px4_sitl/rates.csv; PX4's configured rate where it measured slightly below it).
 PROFILES: dict[str, dict[int, float]] = {
     "light": {
         M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
@@ -24,9 +25,9 @@ PROFILES: dict[str, dict[int, float]] = {
     "px4": {
         M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 5.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
         M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
-        M.MAVLINK_MSG_ID_ATTITUDE: 50.0, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
-        M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+        M.MAVLINK_MSG_ID_ATTITUDE: 100.0, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+        M.MAVLINK_MSG_ID_GPS_RAW_INT: 7.8, M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+        M.MAVLINK_MSG_ID_HOME_POSITION: 0.5, M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
     },
 }
 
@@ -81,7 +82,7 @@ def global_position_int(v: Vehicle, now_s: float) -> tuple | None:
     r = v.report
     vn, ve, vd = r.vel_ned_mps
     return (_ms(v, now_s), round(r.lat_deg * 1e7), round(r.lon_deg * 1e7), int(r.alt_m * 1000),
-            int((r.alt_m - v.home_amsl_m()) * 1000), int(vn * 100), int(ve * 100), int(vd * 100),
+            int((r.alt_m - v.reported_home_amsl_m()) * 1000), int(vn * 100), int(ve * 100), int(vd * 100),
             int(math.degrees(r.yaw_rad) * 100) % 36000)
 
 
@@ -126,8 +127,9 @@ def home_position(v: Vehicle, now_s: float) -> M.MAVLink_message | None:
     if v.home_local_m is None:
         return None
     home = v.frame.geodetic_of_local(v.home_local_m)
-    lat, lon, alt = home.lat_deg, home.lon_deg, home.alt_m
-    x, y, z = (float(c) for c in v.home_local_m)
+    lat, lon, alt = home.lat_deg, home.lon_deg, home.alt_m + v.home_alt_error_m
+    x, y = (float(c) for c in v.home_local_m[:2])
+    z = float(v.home_local_m[2]) - v.home_alt_error_m
     return M.MAVLink_home_position_message(round(lat * 1e7), round(lon * 1e7), int(alt * 1000),
                                            x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
 

@@ -10,6 +10,7 @@ Positions here are in the vehicle's own local NED frame (origin at its boot posi
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -28,8 +29,18 @@ TAKEOFF_GAIN_PER_S = 2.0  # height error -> climb rate near the takeoff altitude
 ARRIVED_M = 0.15
 LAND_FAST_ABOVE_M = 10.0  # PX4 descends at MPC_Z_VEL_MAX_DN above this height, MPC_LAND_SPEED below
 SEV_INFO, SEV_WARNING, SEV_CRITICAL = 6, 4, 2
+# PX4 keeps correcting its home altitude after take-off (tests/data/px4_sitl/homealt.csv, events.csv HOME rows):
+# HOME_POSITION (sent every 2 s) moves by up to ~1 m per message for ~2 minutes, so relative_alt jumps; the
+# vehicle's own altitude estimate (GLOBAL_POSITION_INT.alt) does not.
+HOME_ALT_STEP_S = 2.0
+HOME_ALT_STEP_SIGMA_M = 0.6
+HOME_ALT_MAX_ERROR_M = 1.2
+HOME_ALT_CORRECTION_S = 120.0
+#: Modes PX4 returns to after "Disarmed by landing" (its user intention: the last of these selected).
+USER_MODES = frozenset({"POSCTL", "ALTCTL", "AUTO.LOITER", "OFFBOARD"})
 
 Log = Callable[[int, str], None]  # (system_id, line)
+HEALTH_DENIAL = "Arming denied: Resolve system health failures first"  # PX4's wording, TEMPORARILY_REJECTED
 
 
 def _int(value: float) -> int:
@@ -106,9 +117,10 @@ class Vehicle:
     def __init__(
         self, system_id: int, frame: LocalFrame, send: Callable[[mavlink.MAVLink_message], None], log: Log,
         params: dict[str, float | int] | None = None, boot_time_s: float = 0.0, gps_lock_delay_s: float = 0.0,
-        response: str = DEFAULT_RESPONSE,
+        response: str = DEFAULT_RESPONSE, rng: random.Random | None = None,
     ) -> None:
         self.system_id = system_id
+        self._rng = rng or random.Random()  # the home-altitude corrections
         self.response = response  # the velocity response the swarm's kinematics give this vehicle
         self.frame = frame
         self.streams: Streams = NO_STREAMS
@@ -129,6 +141,10 @@ class Vehicle:
         self.gps_lock_time_s = boot_time_s + gps_lock_delay_s
         self.armed = False
         self.mode = "AUTO.LOITER"
+        self.user_mode = "AUTO.LOITER"  # the mode PX4 reverts to after landing (see USER_MODES)
+        self.home_alt_error_m = 0.0  # the reported home altitude's current correction error
+        self.takeoff_time_s: float | None = None  # when the vehicle left the ground (home corrections run)
+        self._next_home_step_s = 0.0
         self.home_local_m: np.ndarray | None = None
         self.setpoint: Setpoint | None = None
         self.setpoints_received = 0
@@ -172,6 +188,10 @@ class Vehicle:
             return self.frame.origin.alt_m
         return self.frame.amsl_m(float(self.home_local_m[2]))
 
+    def reported_home_amsl_m(self) -> float:
+        """Home altitude AMSL as PX4 reports it (HOME_POSITION, relative_alt): with its correction error."""
+        return self.home_amsl_m() + self.home_alt_error_m
+
     def prearm_failure(self, now_s: float) -> str | None:
         """Why arming would be refused now (PX4-like wording), or None."""
         if not self.gps_ok(now_s):
@@ -182,6 +202,8 @@ class Vehicle:
             return f"Arming denied: {self.faults.arming_refusal}"
         if self.battery_remaining < float(self.params["BAT_CRIT_THR"]):
             return "Arming denied: low battery"
+        if self.mode == "OFFBOARD" and not self._setpoint_fresh(now_s):
+            return HEALTH_DENIAL  # PX4 left in OFFBOARD (e.g. after a landing) with no offboard signal
         return None
 
     # ---- helpers -------------------------------------------------------------------------------------
@@ -194,6 +216,8 @@ class Vehicle:
         if mode != self.mode:
             self._log(self.system_id, f"mode {self.mode} -> {mode}")
         self.mode = mode
+        if mode in USER_MODES:
+            self.user_mode = mode
         self.rtl_phase = "climb" if mode == "AUTO.RTL" else ""
         if mode in ("AUTO.LOITER", "POSCTL", "ALTCTL", "AUTO.LAND"):
             self.target_local_m = self.pos_local_m.copy()
@@ -283,21 +307,25 @@ class Vehicle:
             reason = None if forced else self.prearm_failure(now_s)
             if reason:
                 self.statustext(SEV_CRITICAL, reason)
-                return px4.DENIED
+                return px4.TEMPORARILY_REJECTED if reason == HEALTH_DENIAL else px4.DENIED
             self.armed = True
             self.armed_time_s = now_s
             self.has_flown = False
             self.landed_since_s = None
             self.home_local_m = self.pos_local_m.copy()
-            self._log(self.system_id, "armed")
+            self.home_alt_error_m = 0.0
+            self.takeoff_time_s = None
+            self.statustext(SEV_INFO, "Armed by external command")
             return px4.ACCEPTED
         if not self.armed:
             return px4.ACCEPTED
         if not self.landed and not forced:
             self.statustext(SEV_CRITICAL, "Disarming denied: not landed")
-            return px4.DENIED
+            return px4.TEMPORARILY_REJECTED
         if forced and not self.landed:
             self.statustext(SEV_CRITICAL, "Kill switch engaged: motors off")
+        else:
+            self.statustext(SEV_INFO, "Disarmed by external command")
         self._disarm("forced" if forced else "command")
         return px4.ACCEPTED
 
@@ -309,19 +337,27 @@ class Vehicle:
         alt_m = float(self.params["MIS_TAKEOFF_ALT"])
         if not math.isnan(p[6]):  # param7 is an AMSL altitude in PX4
             alt_m = max(p[6] - self.home_amsl_m(), 1.0)
+        elif self.armed:
+            self.statustext(SEV_INFO, f"Using default takeoff altitude: {alt_m:g} m")
         self._set_mode("AUTO.TAKEOFF", now_s)
         self.target_local_m = np.array([self.pos_local_m[0], self.pos_local_m[1],
                                         self.home_local_m[2] - alt_m])
         return px4.ACCEPTED
 
     def _cmd_land(self, p: tuple[float, ...], sender: tuple[int, int], now_s: float) -> int:
+        self.statustext(SEV_INFO, "Landing at current position")
         self._set_mode("AUTO.LAND", now_s)
         return px4.ACCEPTED
 
     def _cmd_rtl(self, p: tuple[float, ...], sender: tuple[int, int], now_s: float) -> int:
-        return self._request_mode("AUTO.RTL", now_s)
+        result = self._request_mode("AUTO.RTL", now_s)
+        if result == px4.ACCEPTED:
+            self.statustext(SEV_INFO, "Returning to launch")
+        return result
 
     def _cmd_set_mode(self, p: tuple[float, ...], sender: tuple[int, int], now_s: float) -> int:
+        """PX4 answers every DO_SET_MODE twice: ACCEPTED at once, then the real result (tests/data/px4_sitl)."""
+        self._ack(mavlink.MAV_CMD_DO_SET_MODE, px4.ACCEPTED, sender)
         if not _int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return px4.UNSUPPORTED
         mode = px4.mode_from_set_mode(_int(p[1]), _int(p[2]))
@@ -440,17 +476,31 @@ class Vehicle:
             return self.out
         vel, yaw = self._mode_velocity(now_s)
         self.out = Outputs(vel, yaw, True, shaped=self.mode != "OFFBOARD")
-        if not self.on_ground:
+        if not self.on_ground and not self.has_flown:
             self.has_flown = True
+            self.takeoff_time_s = self._next_home_step_s = now_s
+            self.statustext(SEV_INFO, "Takeoff detected")
+        self._correct_home_altitude(now_s)
         self._auto_disarm(now_s)
         return self.out
+
+    def _correct_home_altitude(self, now_s: float) -> None:
+        """PX4's home-altitude corrections after take-off: a bounded random walk, one step per HOME_POSITION."""
+        start = self.takeoff_time_s
+        if start is None or now_s - start > HOME_ALT_CORRECTION_S or now_s < self._next_home_step_s:
+            return
+        self._next_home_step_s = now_s + HOME_ALT_STEP_S
+        step = self._rng.gauss(0.0, HOME_ALT_STEP_SIGMA_M)
+        self.home_alt_error_m = max(-HOME_ALT_MAX_ERROR_M, min(HOME_ALT_MAX_ERROR_M, self.home_alt_error_m + step))
 
     def _failsafes(self, now_s: float) -> None:
         params = self.params
         if self.mode == "OFFBOARD" and not self._setpoint_fresh(now_s):
             action = px4.OFFBOARD_LOSS_MODES.get(int(params["COM_OBL_RC_ACT"]), "AUTO.LOITER")
-            label = {"AUTO.LOITER": "Hold", "AUTO.LAND": "Land", "AUTO.RTL": "Return"}.get(action, "Position")
-            self._failsafe(f"Failsafe: offboard control lost, activating {label}", action, now_s, SEV_WARNING)
+            if action in ("POSCTL", "ALTCTL"):  # manual modes need RC; there is none: PX4 falls back to Return
+                action = "AUTO.RTL"
+            label = {"AUTO.LOITER": "Hold", "AUTO.LAND": "Land", "AUTO.RTL": "Return"}[action]
+            self._failsafe(f"Failsafe: offboard lost, switching to {label}", action, now_s, SEV_WARNING)
         if self.on_ground or self.mode == "AUTO.LAND":
             return
         if self.faults.gps_lost:
@@ -470,9 +520,13 @@ class Vehicle:
             return
         if self.landed_since_s is None:
             self.landed_since_s = now_s
+            if self.has_flown:
+                self.statustext(SEV_INFO, "Landing detected")
         if self.has_flown and now_s - self.landed_since_s >= float(self.params["COM_DISARM_LAND"]):
-            self.statustext(SEV_INFO, "Landing detected, disarming")
+            self.statustext(SEV_INFO, "Disarmed by landing")
             self._disarm("landed")
+            if self.mode != self.user_mode:  # PX4 reverts to the user's mode (OFFBOARD after an offboard flight)
+                self._set_mode(self.user_mode, now_s)
         elif not self.has_flown and now_s - self.armed_time_s >= float(self.params["COM_DISARM_PRFLT"]):
             self.statustext(SEV_INFO, "Disarmed by auto preflight disarming")
             self._disarm("preflight timeout")

@@ -138,8 +138,9 @@ def test_frozen_telemetry_keeps_reporting_the_old_position_while_truth_climbs(gc
     swarm.wait_until(lambda t: t[0].altitude_m > 3.0, 10, "climbing")
     drain(one)
     reported = one.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=2)
-    assert abs(reported.relative_alt) < 100  # mm: still on the ground in telemetry
+    assert abs(reported.alt - 488_000) < 100  # mm AMSL: still on the ground in telemetry
     swarm.inject(1, "telemetry_unfreeze")
     time.sleep(0.2)
     drain(one)
-    assert one.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=2).relative_alt > 3000
+    # AMSL, not relative_alt: that one follows PX4's home-altitude corrections after take-off
+    assert one.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=2).alt > 491_000

@@ -156,7 +156,7 @@ async def test_offboard_loss_holds_position_and_mavsdk_reports_hold(make_swarm):
         assert still.pos_ned_m == pytest.approx(stopped.pos_ned_m, abs=0.2)
         assert still.altitude_m == pytest.approx(5.0, abs=0.3)
         assert await wait_value(drone.telemetry.subscribe_flight_mode, lambda m: m == FlightMode.HOLD, 3)
-        assert any("offboard control lost" in text for _, _, text in swarm.events())
+        assert any("offboard lost" in text for _, _, text in swarm.events())
 
 
 async def test_land_then_auto_disarm(make_swarm):

@@ -56,8 +56,10 @@ def test_arm_and_mode_switches_show_in_heartbeat_and_acks_target_the_sender(link
     assert mavutil.mode_string_v10(hb) == "POSCTL" and hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert swarm.vehicle(2).armed and not swarm.vehicle(1).armed
     conn.set_mode("OFFBOARD")  # no setpoints streaming
-    ack = recv(conn, "COMMAND_ACK", command=mavutil.mavlink.MAV_CMD_DO_SET_MODE)
-    assert ack.result == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    first = recv(conn, "COMMAND_ACK", command=mavutil.mavlink.MAV_CMD_DO_SET_MODE)
+    second = recv(conn, "COMMAND_ACK", command=mavutil.mavlink.MAV_CMD_DO_SET_MODE)
+    assert first.result == mavutil.mavlink.MAV_RESULT_ACCEPTED  # always, like PX4: the real result comes second
+    assert second.result == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
     conn.mav.command_long_send(2, 1, 31000, 0, 0, 0, 0, 0, 0, 0, 0)  # unknown command
     assert recv(conn, "COMMAND_ACK", command=31000).result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
 

@@ -49,7 +49,7 @@ def test_offboard_loss_with_land_selected_lands_and_heartbeat_reports_critical(v
     assert v.mode == "OFFBOARD"  # 0.9 s since the last setpoint
     v.control(1.3)
     assert v.mode == "AUTO.LAND"
-    assert "offboard control lost, activating Land" in sent[-1].text
+    assert "Failsafe: offboard lost, switching to Land" in sent[-1].text
     hb = heartbeat(v, 1.3)
     assert hb.custom_mode == custom_mode("AUTO.LAND") and hb.system_status == M.MAV_STATE_CRITICAL
 
@@ -68,7 +68,7 @@ def test_disarm_in_the_air_is_refused_unless_forced(vehicle):
     command(v, sent, 0.1, 400, 1)
     at(v, 5.0)
     v.control(0.2)
-    assert command(v, sent, 0.3, 400, 0) == M.MAV_RESULT_DENIED and v.armed
+    assert command(v, sent, 0.3, 400, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED and v.armed  # as PX4
     assert command(v, sent, 0.4, 400, 0, 21196) == M.MAV_RESULT_ACCEPTED and not v.armed
     assert not v.control(0.5).motors_on  # killed: the physics lets it fall
 
