@@ -4,7 +4,9 @@ Horizontal: the velocity-level formation law (``core.velocity_law``): slot veloc
 feed-forward through the inverse of the vehicle model (the mission's ``vehicle:`` section), PI feedback on the
 measured positions (leaders: their slots; followers: the stress-weighted consensus), APF avoidance as velocities,
 speed-limited and rate-limited to the acceleration limit. Its gains are designed once from the vehicle model
-(``design_gains``). Vertical: a P-loop on down toward the mission altitude. Yaw: the formation heading.
+(``design_gains``). Vertical: a P-loop on down toward the mission altitude above each vehicle's altitude zero
+(``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``). Yaw: the
+formation heading.
 
 Two references: the mission's (mission time advances only while the mission runs), or a manual one built through
 the same generator when the operator starts a formation or switches shape outside a mission.
@@ -71,6 +73,8 @@ class Guidance:
         self._fence = geofence(mission)
         self._safety: tuple[bytes, SafetyFilter] | None = None  # (active mask, its filter)
         self._path = tuple(tuple(map(float, p)) for p in self.mission_reference.path_ne_m())
+        # (N,) common-frame down of each vehicle's altitude zero (the station sets it; zeros: the shared origin)
+        self.altitude_base_down_m = np.zeros(len(mission.fleet))
 
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
         """Place the obstacles (lat/lon ones need the shared origin: the mission's, else the first home)."""
@@ -282,7 +286,7 @@ class Guidance:
         rows = active & known
         cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s)
         down_m = pos_ned_m[:, 2]
-        alt_err_m = -self.mission.altitude_m - down_m
+        alt_err_m = self.altitude_base_down_m - self.mission.altitude_m - down_m
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = cmd_ne
         # down-velocity toward the mission altitude; none where the altitude is unknown

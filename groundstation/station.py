@@ -50,6 +50,9 @@ EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
 WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
+TAKEOFF_REACHED_M = 0.5  # take-off is done this close below its altitude (PX4 holds once its take-off is done)
+MIN_TAKEOFF_M = 1.0  # PX4's lowest take-off altitude above home
+MIN_POSITION_RATE_HZ = 20.0  # position stream requested from each vehicle, at least (more for faster loops)
 NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
 
@@ -110,7 +113,8 @@ class Station:
 
     async def __aenter__(self) -> Self:
         self._link = self._link_factory(
-            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record
+            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record,
+            telemetry_rate_hz=max(MIN_POSITION_RATE_HZ, self.mission.rate_hz),
         )
         await self._link.__aenter__()
         if self._log_path is not None:
@@ -270,23 +274,58 @@ class Station:
         self._emit("command", f"connected to {len(self._ids)} vehicles")
 
     async def arm(self, system_id: int | None = None) -> None:
-        """Arm one vehicle or (None) all of them, concurrently."""
-        await self._each("arm", system_id, self.link.arm)
+        """Arm one vehicle or (None) all of them, concurrently (each from HOLD, see ``_arm_from_hold``)."""
+        await self._each("arm", system_id, self._arm_from_hold)
+
+    async def _arm_from_hold(self, system_id: int) -> None:
+        """Arm from HOLD: PX4 may be left in any mode (OFFBOARD after an offboard flight's landing, where arming
+        is denied without setpoints; TAKEOFF or LAND, which would act at once), so select HOLD first and see it in
+        telemetry, then arm."""
+        if self.link.telemetry(system_id).flight_mode != "HOLD":
+            await self.link.hold(system_id)
+        await self.link.arm(system_id)
 
     async def takeoff(self, system_id: int | None = None, altitude_m: float | None = None) -> None:
-        """Take off to ``altitude_m`` (default: the mission altitude) and return once there."""
+        """Take off to ``altitude_m`` (default: the mission altitude, above ``mission.altitude_reference``) and
+        return once there: each vehicle's height above its own home, which is what PX4's take-off flies."""
         altitude = self.mission.altitude_m if altitude_m is None else altitude_m
 
         async def one(sid: int) -> None:
-            await self.link.takeoff(sid, altitude)
+            target_m = altitude - self._ground_up_m(sid)  # above this vehicle's home
+            if target_m < MIN_TAKEOFF_M:
+                raise CommandRefused(
+                    f"take-off altitude {altitude:g} m above the origin is only {target_m:.1f} m above this "
+                    f"vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command="takeoff")
+            await self.link.takeoff(sid, target_m)
             await self.link.wait_until(
-                lambda t: t.in_air and t.flight_mode != "TAKEOFF" and -t.pos_ned_m[2] >= altitude - 0.5,
+                lambda t: t.in_air and t.flight_mode != "TAKEOFF" and t.height_m is not None
+                and t.height_m >= target_m - TAKEOFF_REACHED_M,
                 sid,
                 TAKEOFF_TIMEOUT_S,
-                f"reach {altitude:g} m and hold",  # PX4 holds once its takeoff is done
+                f"reach {target_m:.3g} m above its home and hold",
             )
 
-        await self._each("takeoff", system_id, one, done=f"at {altitude:g} m")
+        await self._each("takeoff", system_id, one, done=f"at {altitude:g} m above {self._reference_name()}")
+
+    def _reference_name(self) -> str:
+        return "their homes" if self.mission.altitude_reference == "home" else "the origin"
+
+    def _ground_up_m(self, system_id: int) -> float:
+        """Height of a vehicle's home above the altitude reference: 0 for ``home``, else its ground's altitude
+        above the shared origin (common frame), from the altitude it measured on the ground."""
+        t = self.link.telemetry(system_id)
+        if self.mission.altitude_reference == "home" or t.pos_ned_m is None or t.height_m is None:
+            return 0.0
+        return -float(t.pos_ned_m[2]) - t.height_m
+
+    def _altitude_base_down_m(self, pos_ned_m: np.ndarray) -> np.ndarray:
+        """(N,) common-frame down of each vehicle's altitude zero: its home (``home``; 0 where not measured yet)
+        or the shared origin (``origin``: zeros)."""
+        if self.mission.altitude_reference == "origin":
+            return np.zeros(len(self._ids))
+        heights = np.array([np.nan if (t := self._telemetry.get(i)) is None or t.height_m is None else t.height_m
+                            for i in self._ids])  # fmt: skip
+        return np.nan_to_num(pos_ned_m[:, 2] + heights)
 
     async def start_formation(self) -> None:
         """Stream formation setpoints, then switch every vehicle to OFFBOARD (confirmed from telemetry)."""
@@ -491,6 +530,10 @@ class Station:
         actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active)
         out = None
         if self._formation_active:
+            base_down = self._altitude_base_down_m(pos)
+            self._guidance.altitude_base_down_m = base_down
+            # altitudes above the mission's reference, for the fence's altitude band
+            pos_alt = pos - np.column_stack((np.zeros((len(pos), 2)), base_down))
             active = np.array([i in self._streaming for i in self._ids])
             ages = np.array([t.link_age_s(now) if (t := self._telemetry.get(i)) else np.inf for i in self._ids])
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
@@ -501,7 +544,7 @@ class Station:
                 actions += self._failsafe.predicted(
                     out.safety.min_pair_distance_m, ids,
                     out.safety.feasible, self._streaming)  # fmt: skip
-            actions += self._failsafe.restrict(cmd, pos, vel, self._streaming)
+            actions += self._failsafe.restrict(cmd, pos_alt, vel, self._streaming)
             # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last one on its own)
             for action in actions:
                 if action.kind == "hold_all":
@@ -641,7 +684,7 @@ class Station:
 
     async def _arm_if_needed(self, system_id: int) -> None:
         if not self.link.telemetry(system_id).armed:
-            await self.link.arm(system_id)
+            await self._arm_from_hold(system_id)
 
     async def ensure_formation(self) -> None:
         """Reference steps need the formation flying: start it on the mission reference if it is not."""

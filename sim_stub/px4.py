@@ -100,6 +100,9 @@ PARAMS: dict[str, ParamSpec] = {
     "RTL_RETURN_ALT": ParamSpec(60.0),
     "RTL_DESCEND_ALT": ParamSpec(30.0),
     "NAV_ACC_RAD": ParamSpec(2.0),
+    "NAV_MC_ALT_RAD": ParamSpec(0.8),
+    "RTL_MIN_DIST": ParamSpec(10.0),
+    "RTL_CONE_ANG": ParamSpec(45, is_int=True),
     "MAV_SYS_ID": ParamSpec(1, is_int=True),
     "SYS_AUTOSTART": ParamSpec(10040, is_int=True),
 }

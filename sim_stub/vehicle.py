@@ -151,6 +151,7 @@ class Vehicle:
         self.target_local_m: np.ndarray | None = None  # hold/reposition/takeoff/land target
         self.cruise_mps: float | None = None
         self.rtl_phase = ""
+        self.rtl_return_down_m: float | None = None
         self.armed_time_s = 0.0
         self.has_flown = False
         self.landed_since_s: float | None = None
@@ -219,6 +220,7 @@ class Vehicle:
         if mode in USER_MODES:
             self.user_mode = mode
         self.rtl_phase = "climb" if mode == "AUTO.RTL" else ""
+        self.rtl_return_down_m = None  # computed when the return starts
         if mode in ("AUTO.LOITER", "POSCTL", "ALTCTL", "AUTO.LAND"):
             self.target_local_m = self.pos_local_m.copy()
             self.cruise_mps = None
@@ -564,7 +566,7 @@ class Vehicle:
             vel = self._towards(target, cruise)
             gain = self._gains()[1] if self.response == "px4" else TAKEOFF_GAIN_PER_S
             vel[2] = -min(float(self.params["MPC_TKO_SPEED"]), max(gain * below_m, 0.0))
-            if below_m < ARRIVED_M:
+            if below_m < float(self.params["NAV_MC_ALT_RAD"]):  # PX4: take-off done, LOITER climbs the rest
                 self._set_mode("AUTO.LOITER", now_s)
                 self.target_local_m = target
             return vel, math.nan
@@ -584,9 +586,28 @@ class Vehicle:
         vel[2] = float(self.params["MPC_Z_VEL_MAX_DN"] if fast else self.params["MPC_LAND_SPEED"])
         return vel
 
+    def _return_down_m(self, home: np.ndarray) -> float:
+        """Local down of the return altitude, as PX4's RtlDirect computes it: within NAV_ACC_RAD of home
+        2 x NAV_MC_ALT_RAD above it, within RTL_MIN_DIST the RTL_CONE_ANG cone, else RTL_RETURN_ALT; never below
+        the current altitude."""
+        p = self.params
+        dist_m = float(np.linalg.norm(self.pos_local_m[:2] - home[:2]))
+        max_up, min_up = float(p["RTL_RETURN_ALT"]), 2.0 * float(p["NAV_MC_ALT_RAD"])
+        if dist_m <= float(p["NAV_ACC_RAD"]):
+            up = min_up
+        else:
+            up = max_up
+            if dist_m <= float(p["RTL_MIN_DIST"]):
+                cone_rad = math.radians(min(max(float(p["RTL_CONE_ANG"]), 1.0), 89.0))
+                up = min(max_up, dist_m / math.tan(cone_rad))
+            up = max(up, min_up)
+        return min(home[2] - min(up, max_up), float(self.pos_local_m[2]))
+
     def _rtl_velocity(self, cruise: float) -> np.ndarray:
         home = self.home_local_m if self.home_local_m is not None else self.pos_local_m
-        return_down = home[2] - float(self.params["RTL_RETURN_ALT"])
+        if self.rtl_phase == "climb" and self.rtl_return_down_m is None:
+            self.rtl_return_down_m = self._return_down_m(home)
+        return_down = self.rtl_return_down_m if self.rtl_return_down_m is not None else float(self.pos_local_m[2])
         if self.rtl_phase == "climb":
             target = np.array([self.pos_local_m[0], self.pos_local_m[1], min(return_down, self.pos_local_m[2])])
             if abs(self.pos_local_m[2] - target[2]) < 0.5 or self.pos_local_m[2] <= return_down:
@@ -596,6 +617,7 @@ class Vehicle:
             self.target_local_m = np.array([home[0], home[1], min(return_down, self.target_local_m[2])])
             if float(np.linalg.norm(self.pos_local_m[:2] - home[:2])) < float(self.params["NAV_ACC_RAD"]) / 4:
                 self.rtl_phase = "land"
+                self.statustext(SEV_INFO, "RTL: land at destination")
                 self.target_local_m = np.array([home[0], home[1], home[2]])
         if self.rtl_phase == "land":
             return self._land_velocity()

@@ -46,6 +46,8 @@ DROPPED_POSITION_AGE_S = 1.0  # heartbeats timed out and positions this old: the
 PARAM_DEADLINE_S = 20.0  # a parameter set is retried (and read back) this long before it counts as refused
 PARAM_RETRY_PAUSE_S = 0.2
 PARAM_TOLERANCE = 1e-3  # read-back value must match within this (REAL32 on the wire)
+RATE_CHECK_S = 2.0  # how often each vehicle's position rate is compared with what the loop needs
+POSITION_RATE_MIN_FRACTION = 0.8  # below this fraction of the requested position rate: warn
 
 _LOG_LEVEL = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
 _log_links: list[FleetLink] = []  # open links; MAVSDK's log subscription is process-global
@@ -200,6 +202,8 @@ class FleetLink:
             except TimeoutError:
                 pass
         await asyncio.gather(*(self._set_rates(v) for v in self._vehicles.values()))
+        if not any(t.get_name() == "fleet-rates" for t in self._tasks):
+            self._tasks.append(asyncio.create_task(self._watch_rates(), name="fleet-rates"))
         everyone = list(self._vehicles)
         await self._wait_all(
             everyone, lambda t: t.health_detail != NO_HEALTH_REPORT, deadline, "sent no state"
@@ -475,13 +479,22 @@ class FleetLink:
             raise CommandRefused(reason, system_id=vehicle.spec.system_id, command=command) from exc
 
     async def _confirm_mode(self, vehicle: _Vehicle, command: str, modes: tuple[str, ...]) -> None:
-        await self._wait(
-            lambda t: t.flight_mode in modes,
-            vehicle.spec.system_id,
-            MODE_CONFIRM_S,
-            f"flight mode {' or '.join(modes)}",
-            command,
-        )
+        """Wait for the mode in telemetry: PX4's first DO_SET_MODE ACK is always ACCEPTED and MAVSDK returns on
+        it, so a refusal (the second ACK) shows only as the mode not changing; its STATUSTEXT says why."""
+        started_s = self._clock()
+        try:
+            await self._wait(
+                lambda t: t.flight_mode in modes,
+                vehicle.spec.system_id,
+                MODE_CONFIRM_S,
+                f"flight mode {' or '.join(modes)}",
+                command,
+            )
+        except CommandRefused as refused:
+            why = vehicle.cache.status_text_since(started_s - STATUS_TEXT_LOOKBACK_S)
+            if why is None:
+                raise
+            raise CommandRefused(f"{refused.reason}: {why}", system_id=refused.system_id, command=command) from None
 
     async def _refusal_reason(self, vehicle: _Vehicle, started_s: float, exc: MavsdkError) -> str:
         """The vehicle's own STATUSTEXT explaining the refusal if it sent one, else MAVSDK's result."""
@@ -579,6 +592,25 @@ class FleetLink:
                 self._emit("link", f"telemetry rate not set: {result}", vehicle.spec.system_id, "warning")
             elif isinstance(result, BaseException):
                 raise result
+
+    async def _watch_rates(self) -> None:
+        """Warn (once per episode) when a vehicle's position stream falls below what the control loop needs."""
+        slow: set[int] = set()
+        need_hz = POSITION_RATE_MIN_FRACTION * self._rate_hz
+        while True:
+            await asyncio.sleep(RATE_CHECK_S)
+            now = self._clock()
+            for sid, vehicle in self._vehicles.items():
+                if not vehicle.cache.connected:
+                    continue
+                rate_hz = vehicle.cache.position_rate_hz(now)
+                if rate_hz < need_hz and sid not in slow:
+                    slow.add(sid)
+                    self._emit("link", f"vehicle {sid}: position stream at {rate_hz:.1f} Hz, below the "
+                               f"{need_hz:g} Hz the control loop needs", sid, "warning")  # fmt: skip
+                elif rate_hz >= need_hz and sid in slow:
+                    slow.discard(sid)
+                    self._emit("link", f"vehicle {sid}: position stream back to {rate_hz:.1f} Hz", sid, "info")
 
     async def _wait_all(
         self,

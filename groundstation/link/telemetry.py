@@ -19,6 +19,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
 
 NO_HEALTH_REPORT = "no health report yet"  # health_detail before the first report (sent on each HEARTBEAT)
+RATE_WINDOW_S = 2.0  # the position stream's rate is measured over this window
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,9 @@ class VehicleTelemetry:
     gps_satellites: int
     home: tuple[float, float, float] | None  # (latitude_deg, longitude_deg, absolute altitude_m AMSL)
     last_status_text: str
+    # metres above the vehicle's own ground (its home): its altitude minus the altitude it last measured on the
+    # ground (None before that). Not HOME_POSITION: PX4 keeps correcting that by ~1 m steps after take-off.
+    height_m: float | None = None
 
     def link_age_s(self, now_s: float) -> float:
         """Seconds since the last position arrived (inf before the first one)."""
@@ -72,6 +76,8 @@ class VehicleCache:
         self.gps_fix = "NO_GPS"
         self.gps_satellites = 0
         self.home: tuple[float, float, float] | None = None
+        self.ground_alt_m: float | None = None  # absolute altitude last measured on the ground (ON_GROUND)
+        self._position_times: deque[float] = deque()  # arrival times within RATE_WINDOW_S
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
         self.changed = asyncio.Event()  # set on every stored item; waiters clear it
 
@@ -98,7 +104,19 @@ class VehicleCache:
             gps_satellites=self.gps_satellites,
             home=self.home,
             last_status_text=self.status_texts[-1][2] if self.status_texts else "",
+            height_m=(
+                None
+                if self.geodetic is None or self.ground_alt_m is None
+                else self.geodetic[2] - self.ground_alt_m
+            ),
         )
+
+    def position_rate_hz(self, now_s: float) -> float:
+        """Positions received per second over the last ``RATE_WINDOW_S``."""
+        times = self._position_times
+        while times and times[0] < now_s - RATE_WINDOW_S:
+            times.popleft()
+        return len(times) / RATE_WINDOW_S
 
     async def wait_for(self, test: Callable[[], bool], timeout_s: float) -> bool:
         """Re-check ``test`` after every stored item until it holds (True) or ``timeout_s`` passes (False)."""
@@ -144,8 +162,14 @@ class VehicleCache:
 
     def store_position(self, item: Any) -> None:
         self.geodetic = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
+        if self.landed_state == "ON_GROUND":
+            self.ground_alt_m = item.absolute_altitude_m
         self._pos_ned_m = None
-        self.position_time_s = self._clock()
+        self.position_time_s = now = self._clock()
+        times = self._position_times
+        times.append(now)
+        if times[0] < now - RATE_WINDOW_S:
+            times.popleft()
 
     def store_velocity(self, item: Any) -> None:
         vel = np.array([item.north_m_s, item.east_m_s, item.down_m_s], dtype=float)

@@ -2,7 +2,8 @@
 
 Every model refuses unknown keys (listing the allowed ones) and documents each field with the docstring under
 it; ``missions/README.md`` is the reference for mission writers. Positions are (north, east) metres in the common
-local NED frame around the mission origin; altitudes are metres above the origin, up positive.
+local NED frame around the mission origin; altitudes are metres up, above the mission's ``altitude_reference``
+(each vehicle's own home by default).
 
 Steps are written as a bare name (``takeoff``, ``land``, ``rtl``), a one-key mapping with a scalar
 (``formation: square``, ``hold: 5``, ``takeoff: 10``) or a one-key mapping with options
@@ -161,9 +162,9 @@ class Limits(StrictModel):
     obstacle_margin_m: float = Field(1.0, ge=0)
     """Extra clearance the leaders' planned path keeps outside every collision radius, metres."""
     min_altitude_m: float = Field(2.0, ge=0)
-    """Lowest formation altitude above the origin, metres."""
+    """Lowest formation altitude (above the mission's ``altitude_reference``), metres."""
     max_altitude_m: float = Field(50.0, gt=0)
-    """Highest formation altitude above the origin, metres."""
+    """Highest formation altitude (above the mission's ``altitude_reference``), metres."""
     stale_after_s: float = Field(1.0, gt=0)
     """Telemetry older than this marks a vehicle stale, seconds."""
     lost_after_s: float = Field(3.0, gt=0)
@@ -261,7 +262,7 @@ class TakeoffStep(StrictModel):
     kind: Literal["takeoff"] = Field("takeoff", exclude=True)
     """Step kind (set from the step's key)."""
     altitude_m: float | None = Field(None, gt=0)
-    """Climb to this altitude above the origin, metres; default: the mission's ``altitude_m``."""
+    """Climb to this altitude (above the mission's ``altitude_reference``), metres; default: its ``altitude_m``."""
 
 
 class FormationStep(StrictModel):
@@ -375,7 +376,12 @@ class Mission(StrictModel):
     origin: GeoPoint | None = None
     """Shared origin of the common NED frame; default: the first vehicle's home."""
     altitude_m: float = Field(10.0, gt=0)
-    """Formation flight altitude above the origin, metres, up positive."""
+    """Formation flight altitude, metres, up positive, above ``altitude_reference``."""
+    altitude_reference: Literal["home", "origin"] = "home"
+    """What every altitude of the mission (``altitude_m``, take-off altitudes, ``limits`` min/max altitude) is
+    measured from: ``home``, each vehicle's own home (the ground it took off from, as PX4 flies its take-off, hold
+    and return: the safe default on uneven ground and with GPS altitudes that scatter by metres), or ``origin``,
+    the shared origin of the common frame (one flat formation; a vehicle on higher ground flies lower above it)."""
     spacing_m: float = Field(5.0, gt=0)
     """Nominal formation spacing, metres."""
     rate_hz: float = Field(20.0, ge=5, le=50)

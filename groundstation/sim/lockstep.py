@@ -154,9 +154,11 @@ class _Engine(SwarmEngine):
 
 def swarm_config(mission: Mission, *, seed: int, layout_ne_m: Sequence[tuple[float, float]] | None = None,
                  response: str | Sequence[str] | Mapping[int, str] | None = None, physics_hz: float = PHYSICS_HZ,
-                 params: Mapping[str, float] | None = None, faults: Sequence[FaultSpec] = ()) -> SwarmConfig:
+                 params: Mapping[str, float] | None = None, faults: Sequence[FaultSpec] = (),
+                 ground_alt_m: Sequence[float] | None = None) -> SwarmConfig:
     """The emulator for ``mission``'s fleet as ``fly --sim`` starts it (home, layout, system ids), on the virtual
-    PX4 SITL ports; ``response`` selects the vehicles' velocity response profile (``SwarmConfig.response``)."""
+    PX4 SITL ports; ``response`` selects the vehicles' velocity response profile (``SwarmConfig.response``);
+    ``ground_alt_m`` each vehicle's ground altitude above the first home (``SwarmConfig.ground_alt_m``)."""
     ids = [v.system_id for v in mission.fleet]
     if ids != list(range(ids[0], ids[0] + len(ids))):
         raise GroundStationError(f"lockstep needs consecutive system ids in the fleet, got {ids}")
@@ -179,7 +181,8 @@ def swarm_config(mission: Mission, *, seed: int, layout_ne_m: Sequence[tuple[flo
         system_id_offset=ids[0] - 1, home=home,
         layout_ne_m=None if layout_ne_m is None else [(float(n), float(e)) for n, e in layout_ne_m],
         line_spacing_m=sim.start_spacing_m, physics_hz=physics_hz, params=dict(params or {}),
-        faults=list(faults), seed=seed, **extra)  # fmt: skip
+        faults=list(faults), seed=seed, ground_alt_m=None if ground_alt_m is None else list(ground_alt_m),
+        **extra)  # fmt: skip
 
 
 def _response_value(wanted: str | Sequence[str] | Mapping[int, str], ids: list[int]) -> str | dict[int, str]:
@@ -213,6 +216,7 @@ class Lockstep:
         physics_hz: float = PHYSICS_HZ,
         params: Mapping[str, float] | None = None,
         vehicle_params: Mapping[int, Mapping[str, float]] | None = None,
+        ground_alt_m: Sequence[float] | None = None,
     ) -> None:
         if physics_hz < mission.rate_hz:
             raise GroundStationError(f"physics at {physics_hz:g} Hz is slower than the station loop")
@@ -233,7 +237,8 @@ class Lockstep:
         for sid, ms in _per_link(latency_ms).items():
             start.append(FaultSpec(sid, "latency", {"latency_ms": ms}))
         self.config = swarm_config(self.mission, seed=seed, layout_ne_m=layout_ne_m, response=response,
-                                   physics_hz=physics_hz, params=params, faults=start)  # fmt: skip
+                                   physics_hz=physics_hz, params=params, faults=start,
+                                   ground_alt_m=ground_alt_m)  # fmt: skip
         self._vehicle_params = vehicle_params or {}
         self.events: list[Event] = []
         self._t: list[float] = []
