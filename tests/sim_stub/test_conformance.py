@@ -211,7 +211,7 @@ async def replay(rows: list[Row], prefix: tuple[tuple[float, int, list[float]], 
     loop = asyncio.get_running_loop()
     engine = _Engine(SwarmConfig(count=1, gcs_base_port=GCS_PORT, vehicle_base_port=VEHICLE_PORT, seed=1,
                                  params=stock_params(), physics_hz=PHYSICS_HZ,
-                                 profile="light"))  # heartbeats as PX4's; fewer streams to decode
+                                 profile="light", response="fast"))  # the mode machine is the same; cheaper
     await engine.open()
     gcs = Gcs(loop)
     gcs.transport, _ = await loop.create_datagram_endpoint(lambda: gcs, local_addr=("127.0.0.1", GCS_PORT))
