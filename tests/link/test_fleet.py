@@ -258,8 +258,33 @@ async def test_takeoff_altitude_survives_a_lossy_radio_and_is_read_back() -> Non
                 except CommandRefused as exc:  # only a lost NAV_TAKEOFF may time out (the station retries it)
                     assert "TIMEOUT" in exc.reason, exc
             top = await truth_until(
-                lossy, 1, lambda t: t.mode == "AUTO.LOITER" and t.altitude_m > 3.5, 40, "at 4 m"
+                lossy, 1, lambda t: t.mode == "AUTO.LOITER" and t.altitude_m > 3.5 and abs(t.vel_ned_mps[2]) < 0.1,
+                40, "at 4 m",  # PX4 switches to LOITER 0.8 m (NAV_MC_ALT_RAD) below and climbs on
             )
             assert top.altitude_m == pytest.approx(4.0, abs=0.3)
     ours = [e.text for e in events if e.text.startswith("vehicle 1: MIS_TAKEOFF_ALT")]
     assert all("4 m confirmed after" in text for text in ours), ours  # the tries are named when > 1
+
+
+async def test_a_position_stream_below_what_the_loop_needs_is_warned_about(swarm: Swarm) -> None:
+    events: list[Event] = []
+    spec = specs_of(swarm)[2]  # vehicle 13: only listened to here
+    async with FleetLink([spec], origin=origin_of(swarm), on_event=events.append, telemetry_rate_hz=20.0) as fleet:
+        await fleet.connect(timeout_s=10)
+        engine = swarm.engine
+        telemetry = engine.telemetry[engine.index_of(13)]
+        # the vehicle's GLOBAL_POSITION_INT drops to 5 Hz (a congested radio, another GCS's SET_MESSAGE_INTERVAL)
+        swarm.run_in_loop(lambda: telemetry.set_interval(33, 200_000, engine.now_s()))
+
+        async def warned(needle: str) -> str:
+            for _ in range(100):
+                found = [e.text for e in events if e.system_id == 13 and needle in e.text]
+                if found:
+                    return found[-1]
+                await asyncio.sleep(0.1)
+            raise AssertionError(f"no event with {needle!r}: {[e.text for e in events]}")
+
+        slow = await warned("position stream at")
+        assert "below the 16 Hz the control loop needs" in slow and slow.startswith("vehicle 13")
+        swarm.run_in_loop(lambda: telemetry.set_interval(33, 50_000, engine.now_s()))
+        assert "back to" in await warned("position stream back to")
