@@ -6,35 +6,17 @@ denied: the second mission only flies because the station selects HOLD first."""
 
 from __future__ import annotations
 
-from groundstation.mission.loader import parse_mission
-from groundstation.mission.schema import Mission
 from groundstation.station import Station
 from groundstation.tui import GroundStationApp
 from groundstation.tui.engine import EngineThread
 from sim_stub.api import Swarm
-from tests.tui.test_pilot import ROLES, SPACING_M, _until, swarm  # noqa: F401  (swarm: the fixture)
+from tests.tui.test_pilot import _mission, _until, swarm  # noqa: F401  (swarm: the fixture)
 
-SHORT = """
-name: twice
-altitude_m: 3
-spacing_m: {spacing}
-fleet:
-{fleet}
-limits: {{transition_s: 2}}
-steps: [takeoff, {{formation: square}}, {{hold: 1}}, land]
-"""
-
-
-def _short(gcs_ports: list[int]) -> Mission:
-    fleet = "\n".join(
-        f"  - {{system_id: {i + 1}, connection: 'udpin://127.0.0.1:{port}', role: {ROLES[i]}}}"
-        for i, port in enumerate(gcs_ports)
-    )
-    return parse_mission(SHORT.format(spacing=SPACING_M, fleet=fleet))
+SHORT = "[takeoff, {formation: square}, {hold: 1}, land]"  # what matters is the turnaround
 
 
 async def test_pressing_m_twice_flies_the_mission_twice(swarm: Swarm) -> None:  # noqa: F811
-    with EngineThread(lambda: Station(_short(swarm.gcs_ports))) as station:
+    with EngineThread(lambda: Station(_mission(swarm.gcs_ports, SHORT))) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("c")

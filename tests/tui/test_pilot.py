@@ -37,16 +37,16 @@ spacing_m: {spacing}
 fleet:
 {fleet}
 limits: {{transition_s: 3}}
-steps: [takeoff, {{formation: square}}, {{hold: 5}}, land]
+steps: {steps}
 """
 
 
-def _mission(gcs_ports: list[int]) -> Mission:
+def _mission(gcs_ports: list[int], steps: str = "[takeoff, {formation: square}, {hold: 5}, land]") -> Mission:
     fleet = "\n".join(
         f"  - {{system_id: {i + 1}, connection: 'udpin://127.0.0.1:{port}', role: {ROLES[i]}}}"
         for i, port in enumerate(gcs_ports)
     )
-    return parse_mission(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet))
+    return parse_mission(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet, steps=steps))
 
 
 @pytest.fixture
