@@ -566,7 +566,7 @@ class Vehicle:
             vel = self._towards(target, cruise)
             gain = self._gains()[1] if self.response == "px4" else TAKEOFF_GAIN_PER_S
             vel[2] = -min(float(self.params["MPC_TKO_SPEED"]), max(gain * below_m, 0.0))
-            if below_m < float(self.params["NAV_MC_ALT_RAD"]):  # PX4: take-off done, LOITER climbs the rest
+            if below_m < ARRIVED_M:  # PX4 switches 0.8 m (NAV_MC_ALT_RAD) below already (sim_stub/README.md)
                 self._set_mode("AUTO.LOITER", now_s)
                 self.target_local_m = target
             return vel, math.nan

@@ -44,7 +44,8 @@ class VehicleTelemetry:
     home: tuple[float, float, float] | None  # (latitude_deg, longitude_deg, absolute altitude_m AMSL)
     last_status_text: str
     # metres above the vehicle's own ground (its home): its altitude minus the altitude it last measured on the
-    # ground (None before that). Not HOME_POSITION: PX4 keeps correcting that by ~1 m steps after take-off.
+    # ground while disarmed (None before that; PX4 sets home at arming). Not HOME_POSITION: PX4 keeps correcting
+    # that by ~1 m steps after take-off.
     height_m: float | None = None
 
     def link_age_s(self, now_s: float) -> float:
@@ -76,7 +77,7 @@ class VehicleCache:
         self.gps_fix = "NO_GPS"
         self.gps_satellites = 0
         self.home: tuple[float, float, float] | None = None
-        self.ground_alt_m: float | None = None  # absolute altitude last measured on the ground (ON_GROUND)
+        self.ground_alt_m: float | None = None  # absolute altitude last measured disarmed on the ground
         self._position_times: deque[float] = deque()  # arrival times within RATE_WINDOW_S
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
         self.changed = asyncio.Event()  # set on every stored item; waiters clear it
@@ -162,7 +163,7 @@ class VehicleCache:
 
     def store_position(self, item: Any) -> None:
         self.geodetic = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
-        if self.landed_state == "ON_GROUND":
+        if self.landed_state == "ON_GROUND" and not self.armed:  # the landed state lags a take-off, arming not
             self.ground_alt_m = item.absolute_altitude_m
         self._pos_ned_m = None
         self.position_time_s = now = self._clock()
