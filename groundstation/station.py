@@ -294,8 +294,8 @@ class Station:
             target_m = altitude - self._ground_up_m(sid)  # above this vehicle's home
             if target_m < MIN_TAKEOFF_M:
                 raise CommandRefused(
-                    f"take-off altitude {altitude:g} m above the origin is only {target_m:.1f} m above this "
-                    f"vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command="takeoff")
+                    f"take-off altitude {altitude:g} m above {self._reference_name()} is only {target_m:.1f} m "
+                    f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command="takeoff")
             await self.link.takeoff(sid, target_m)
             await self.link.wait_until(
                 lambda t: t.in_air and t.flight_mode != "TAKEOFF" and t.height_m is not None
