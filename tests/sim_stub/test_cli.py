@@ -33,17 +33,24 @@ def test_rejects_a_bad_layout_without_traceback():
     assert "expected 3 north,east pairs" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_rejects_ground_altitudes_for_the_wrong_number_of_vehicles():
+    result = run_cli("--vehicles", "3", "--ground-alt", "0,1")
+    assert result.returncode == 2
+    assert "expected 3 altitudes, got 2" in result.stderr and "Traceback" not in result.stderr
+
+
 def test_subprocess_serves_truth_faults_and_log_then_stops_cleanly(tmp_path):
     gcs, veh = free_port_blocks(3)
     log_path = tmp_path / "truth.csv"
     swarm = SwarmProcess(count=3, gcs_base_port=gcs, vehicle_base_port=veh, system_id_offset=10,
-                         layout_ne_m=[(0, 0), (5, 0), (0, 5)], truth_log=str(log_path), profile="light")
+                         layout_ne_m=[(0, 0), (5, 0), (0, 5)], ground_alt_m=[0.0, 1.0, -3.0],
+                         truth_log=str(log_path), profile="light")
     with swarm:
         assert [line.split(":")[0] for line in swarm.ready_lines[:3]] == [f"vehicle {i} ready" for i in range(3)]
         assert f"system id 12, udp 127.0.0.1:{veh + 1} -> 127.0.0.1:{gcs + 1}" in swarm.ready_lines[1]
         truth = swarm.truth()
         assert [t.system_id for t in truth] == [11, 12, 13]
-        assert truth[1].pos_ned_m == (5.0, 0.0, 0.0) and truth[2].pos_ned_m == (0.0, 5.0, 0.0)
+        assert truth[1].pos_ned_m == (5.0, 0.0, -1.0) and truth[2].pos_ned_m == (0.0, 5.0, 3.0)  # on their ground
         swarm.inject(12, "refuse_arming", reason="accelerometer not calibrated")
         assert swarm.vehicle(12).faults == ("refuse_arming",) and swarm.vehicle(11).faults == ()
         time.sleep(1.5)  # the log flushes at least every second
