@@ -6,9 +6,11 @@ Every outcome is judged on the emulator's ground truth (or, for the link, on wha
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -49,10 +51,11 @@ def _mission(gcs_ports: list[int], steps: str = "[takeoff, {formation: square}, 
     return parse_mission(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet, steps=steps))
 
 
-@pytest.fixture
-def swarm() -> Iterator[Swarm]:
+@contextlib.contextmanager
+def parked_swarm(**config: Any) -> Iterator[Swarm]:
+    """Four vehicles parked on the square's slots (so forming up needs no crossing); no preflight auto-disarm
+    meanwhile; ``config``: more SwarmConfig fields."""
     gcs_base, vehicle_base = free_port_blocks(4)
-    # Parked on the square's slots (so forming up needs no crossing); no preflight auto-disarm meanwhile.
     half = SPACING_M / 2
     with Swarm(
         count=4,
@@ -60,7 +63,14 @@ def swarm() -> Iterator[Swarm]:
         vehicle_base_port=vehicle_base,
         layout_ne_m=[(half, -half), (half, half), (-half, -half), (-half, half)],
         params={"COM_DISARM_PRFLT": 120.0},
+        **config,
     ) as s:
+        yield s
+
+
+@pytest.fixture
+def swarm() -> Iterator[Swarm]:
+    with parked_swarm() as s:
         yield s
 
 
