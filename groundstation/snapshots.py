@@ -46,6 +46,7 @@ class Scene:
     obstacles: tuple[Obstacle, ...]
     fence_polygon_ne_m: tuple[tuple[float, float], ...]
     fence_radius_m: float | None
+    altitude_above_home: bool = False  # the mission's altitude_reference is each vehicle's home (else the origin)
 
 
 def max_finite(values: np.ndarray) -> float | None:
@@ -90,7 +91,7 @@ def _vehicle(frame: TickFrame, scene: Scene, k: int, sid: int) -> VehicleSnapsho
         health_ok=t.health_ok, health_detail=t.health_detail, battery_pct=t.battery_pct, gps_fix=t.gps_fix,
         gps_satellites=t.gps_satellites, pos_ned_m=pos,
         vel_ned_mps=None if t.vel_ned_mps is None else tuple(float(x) for x in t.vel_ned_mps),
-        yaw_deg=t.yaw_deg, altitude_m=None if pos is None else -pos[2],
+        yaw_deg=t.yaw_deg, altitude_m=t.height_m if scene.altitude_above_home else None if pos is None else -pos[2],
         slot_error_m=float(err) if np.isfinite(err) else None, setpoint_age_s=frame.setpoint_age_s[k],
         last_status_text=t.last_status_text, response_lag_s=float(lag) if np.isfinite(lag) else None,
     )  # fmt: skip

@@ -46,7 +46,7 @@ class VehicleSnapshot:
     pos_ned_m: tuple[float, float, float] | None = None  # common NED frame
     vel_ned_mps: tuple[float, float, float] | None = None
     yaw_deg: float | None = None
-    altitude_m: float | None = None  # above the shared origin (= -down)
+    altitude_m: float | None = None  # above the mission's altitude_reference: its own home, or the origin (= -down)
     slot_error_m: float | None = None  # horizontal distance to its formation slot, when flying in formation
     setpoint_age_s: float | None = None  # time since the loop last sent this vehicle a setpoint
     response_lag_s: float | None = None  # estimated first-order lag of its velocity response (None: too little data)

@@ -199,7 +199,7 @@ class Station:
     def _scene(self) -> Scene:
         g, f = self._guidance, self._failsafe
         return Scene(tuple(self._ids), frozenset(self._leaders), g.path_ne_tuple(), g.obstacles,
-                     f.fence_polygon_ne, f.fence_radius_m)  # fmt: skip
+                     f.fence_polygon_ne, f.fence_radius_m, self.mission.altitude_reference == "home")  # fmt: skip
 
     def reset_statistics(self) -> None:
         """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
