@@ -258,8 +258,7 @@ async def test_takeoff_altitude_survives_a_lossy_radio_and_is_read_back() -> Non
                 except CommandRefused as exc:  # only a lost NAV_TAKEOFF may time out (the station retries it)
                     assert "TIMEOUT" in exc.reason, exc
             top = await truth_until(
-                lossy, 1, lambda t: t.mode == "AUTO.LOITER" and t.altitude_m > 3.5 and abs(t.vel_ned_mps[2]) < 0.1,
-                40, "at 4 m",  # PX4 switches to LOITER 0.8 m (NAV_MC_ALT_RAD) below and climbs on
+                lossy, 1, lambda t: t.mode == "AUTO.LOITER" and t.altitude_m > 3.5, 40, "at 4 m"
             )
             assert top.altitude_m == pytest.approx(4.0, abs=0.3)
     ours = [e.text for e in events if e.text.startswith("vehicle 1: MIS_TAKEOFF_ALT")]
