@@ -129,17 +129,53 @@ def plot(log: Path, out_dir: Path | None) -> None:
             click.echo(str(path))
 
 
+SOCKET = click.option("--socket", "socket_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                      help="The station's control socket [default: $XDG_RUNTIME_DIR/groundstation.sock].")
+
+
 @main.command()
-@click.argument("mission", type=click.Path(dir_okay=False, path_type=Path), default="missions/demo.yaml")
+@MISSION
 @click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
+@SOCKET
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the flight log (JSON lines) here [default: flight-logs/<mission>-<UTC time>.jsonl].")
-def tui(mission: Path, sim: bool, log_path: Path | None) -> None:
-    """Operator TUI over the same engine as fly (MISSION defaults to missions/demo.yaml); ? shows the keys."""
+@click.option("--exit-when-idle", is_flag=True,
+              help="End once no client is attached and nothing is armed for 10 s (as started by `tui MISSION`).")
+def serve(mission: Path, sim: bool, socket_path: Path | None, log_path: Path | None, exit_when_idle: bool) -> None:
+    """Run the station headless behind a local control socket; `groundstation tui --attach` operates it."""
     from groundstation.flightlog import default_log_path
     from groundstation.mission.loader import load_mission
-    from groundstation.tui.run import run_tui
+    from groundstation.server.endpoint import default_socket_path
+    from groundstation.server.server import run_serve
 
     with user_errors():
         loaded = load_mission(mission)
-        run_tui(loaded, sim=sim, log_path=log_path or default_log_path(loaded.name))
+        run_serve(loaded, socket_path or default_socket_path(), sim=sim,
+                  log_path=log_path or default_log_path(loaded.name), exit_when_idle=exit_when_idle)  # fmt: skip
+
+
+@main.command()
+@click.argument("mission", type=click.Path(dir_okay=False, path_type=Path), required=False)
+@click.option("--sim", is_flag=True, help="Start the emulator (python -m sim_stub) for the mission's fleet first.")
+@click.option("--attach", is_flag=True, help="Attach to a running station (`groundstation serve`) instead.")
+@SOCKET
+@click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the flight log (JSON lines) here [default: flight-logs/<mission>-<UTC time>.jsonl].")
+def tui(mission: Path | None, sim: bool, attach: bool, socket_path: Path | None, log_path: Path | None) -> None:
+    """Operator TUI: start a station for MISSION (default missions/demo.yaml) and attach, or --attach to a
+    running one; ? shows the keys. Quitting leaves the station keeping the vehicles safe."""
+    from groundstation.flightlog import default_log_path
+    from groundstation.mission.loader import load_mission
+    from groundstation.server.endpoint import default_socket_path
+    from groundstation.tui.run import run_tui
+
+    if attach and (mission is not None or sim or log_path is not None):
+        raise click.UsageError("--attach takes no MISSION, --sim or --log: the running station has them")
+    with user_errors():
+        path = socket_path or default_socket_path()
+        if attach:
+            run_tui(None, path)
+            return
+        mission = mission or Path("missions/demo.yaml")
+        loaded = load_mission(mission)  # a bad file is reported here, before any process starts
+        run_tui(mission, path, sim=sim, log_path=log_path or default_log_path(loaded.name))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import random
 import select
 import signal
@@ -100,7 +101,8 @@ def sim_command(
         f"line:{sim.start_spacing_m:g}")  # fmt: skip
     cmd = [sys.executable, "-m", "sim_stub", "--vehicles", str(len(ids)), "--gcs-base-port", str(gcs_base_port),
            "--vehicle-base-port", str(vehicle_base_port), "--sysid-offset", str(ids[0] - 1),
-           "--home", ",".join(f"{x:.7f}" for x in home), "--layout", layout, "--quiet"]  # fmt: skip
+           "--home", ",".join(f"{x:.7f}" for x in home), "--layout", layout, "--quiet",
+           "--parent-pid", str(os.getpid())]  # fmt: skip  (it exits when this process dies, however)
     if truth_log is not None:
         cmd += ["--truth-log", str(truth_log)]
     return cmd
@@ -141,6 +143,18 @@ def sim_subprocess(cmd: list[str], vehicles: int) -> Iterator[subprocess.Popen[s
         for stream in (proc.stdout, proc.stderr):
             if stream is not None:
                 stream.close()
+
+
+@contextmanager
+def emulated(mission: Mission) -> Iterator[tuple[Mission, subprocess.Popen[str]]]:
+    """Start the emulator subprocess for the mission's fleet on free ports; yield the mission pointed at it and
+    the emulator's process (as ``fly --sim``, for ``serve --sim`` and the benchmarks)."""
+    n = len(mission.fleet)
+    gcs_base = free_udp_block(n)
+    vehicle_base = free_udp_block(n, avoid=set(range(gcs_base, gcs_base + n)))
+    mission = with_gcs_ports(mission, gcs_base)
+    with sim_subprocess(sim_command(mission, gcs_base, vehicle_base, None), n) as proc:
+        yield mission, proc
 
 
 def progress_line(snap: StationSnapshot) -> str:

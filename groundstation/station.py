@@ -713,6 +713,10 @@ class Station:
 
     # -- events and snapshots ------------------------------------------------------------------------------
 
+    def note(self, kind: str, text: str, *, level: str = "info") -> None:
+        """Record an event from outside the engine (the station process's operator watch)."""
+        self._emit(kind, text, level=level)
+
     def _emit(self, kind: str, text: str, *, system_id: int | None = None, level: str = "info") -> None:
         self._record(Event(self._clock(), kind, text, system_id=system_id, level=level))
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import ctypes
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -17,6 +19,25 @@ from typing import Any, Self
 from sim_stub.control import ControlClient, dispatch
 from sim_stub.swarm import SwarmConfig, SwarmEngine
 from sim_stub.truth import VehicleTruth
+
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def exit_with_parent(parent_pid: int) -> None:
+    """Have the kernel send this process SIGTERM when ``parent_pid`` (the process that started it) dies, however
+    it dies (kill -9 included), and exit at once when it is already gone. Linux only; elsewhere a no-op.
+
+    The signal comes when the parent's *thread* that started this process ends: start emulators from a thread
+    that lives as long as the parent does (the main thread).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG)")
+    if os.getppid() != parent_pid:  # it died before the request took effect
+        sys.exit(0)
 
 
 class SwarmHandle:
@@ -181,11 +202,13 @@ def config_to_args(config: SwarmConfig) -> list[str]:
 
 
 class SwarmProcess(SwarmHandle):
-    """An emulated swarm in a child process (`python -m sim_stub`), driven over its control channel."""
+    """An emulated swarm in a child process (`python -m sim_stub`), driven over its control channel; the child
+    exits when this process dies (:func:`exit_with_parent`)."""
 
     def __init__(self, config: SwarmConfig | None = None, **overrides: Any) -> None:
         self.config = config or SwarmConfig(**overrides)
-        cmd = [sys.executable, "-m", "sim_stub", *config_to_args(self.config), "--control-port", "0"]
+        cmd = [sys.executable, "-m", "sim_stub", *config_to_args(self.config), "--control-port", "0",
+               "--parent-pid", str(os.getpid())]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True, env=env)

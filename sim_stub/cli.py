@@ -10,6 +10,7 @@ import sys
 import click
 
 from sim_stub import px4
+from sim_stub.api import exit_with_parent
 from sim_stub.control import serve
 from sim_stub.geo import Geodetic
 from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
@@ -118,12 +119,17 @@ def _fault(value: str) -> FaultSpec:
               help="JSON-lines control channel on 127.0.0.1 (0 = any free port; printed)")
 @click.option("--seed", type=int, default=None, help="random seed for packet loss/jitter and estimate errors")
 @click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
+@click.option("--parent-pid", type=int, default=None,
+              help="exit (SIGTERM) when this process, the one starting the emulator, dies (Linux)")
 def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
          rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
          params: tuple[str, ...], faults: tuple[str, ...],
          loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
-         truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool) -> None:
+         truth_log_hz: float, control_port: int | None, seed: int | None, quiet: bool,
+         parent_pid: int | None) -> None:
     """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
     if sysid_offset + vehicles > 250:
         raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
     layout_ne, spacing = _layout(layout, vehicles)

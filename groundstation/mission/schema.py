@@ -176,6 +176,11 @@ class Limits(StrictModel):
     """A goto or a formation change starts only once every vehicle is this close to its slot, metres."""
     settle_timeout_s: float = Field(20.0, gt=0, le=600)
     """Longest wait for the formation to settle before a step starts anyway (with an event), seconds."""
+    no_operator_after_s: float = Field(60.0, gt=0, le=3600)
+    """Under ``serve`` (and the TUI, its client): how long airborne vehicles hold with no operator attached (the
+    last client quit, crashed or lost its terminal) before they all land or return, seconds."""
+    no_operator_action: Literal["land", "rtl"] = "land"
+    """What airborne vehicles do after ``no_operator_after_s`` without an operator: land where they are, or RTL."""
 
 
 class ObstacleSpec(StrictModel):

@@ -273,8 +273,8 @@ class GroundStationApp(App[None]):
 
     async def action_quit(self) -> None:
         """Quit; while any vehicle is airborne, ask first and leave them holding."""
-        snap = self.station.snapshot()
-        if not any(v.in_air for v in snap.vehicles):
+        snap = self._snap  # the last picture (the station may be gone: quitting must still work)
+        if snap is None or not any(v.in_air for v in snap.vehicles):
             self.exit()
             return
         screen = ConfirmScreen(

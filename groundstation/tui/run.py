@@ -1,41 +1,36 @@
-"""``groundstation tui``: the operator screen over the same engine ``fly`` uses, optionally on the emulator."""
+"""``groundstation tui``: the operator screen as a client of a station process (``groundstation serve``).
+
+``tui MISSION [--sim]`` starts that process (and it the emulator) and attaches; ``tui --attach`` attaches to one
+already running. Quitting, crashing or losing the terminal leaves the station running: it keeps the vehicles safe
+(all hold, then land or RTL without an operator) and ends by itself once nothing is armed and nobody is attached.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
+import asyncio
+import sys
 from pathlib import Path
 
-from groundstation.headless import free_udp_block, sim_command, sim_subprocess, with_gcs_ports
-from groundstation.mission.schema import Mission
-from groundstation.station import Station
-from groundstation.tui.app import GroundStationApp
-from groundstation.tui.engine import EngineThread
+from groundstation.server.client import StationClient
+from groundstation.server.endpoint import station_listening
+from groundstation.server.spawn import spawn_station
+from groundstation.tui.app import REFRESH_HZ, GroundStationApp
 
 
-@contextmanager
-def emulated(mission: Mission) -> Iterator[Mission]:
-    """Start the emulator subprocess for the mission's fleet (as ``fly --sim``) on free ports; yield the mission
-    pointed at it."""
-    n = len(mission.fleet)
-    gcs_base = free_udp_block(n)
-    vehicle_base = free_udp_block(n, avoid=set(range(gcs_base, gcs_base + n)))
-    mission = with_gcs_ports(mission, gcs_base)
-    with sim_subprocess(sim_command(mission, gcs_base, vehicle_base, None), n):
-        yield mission
+async def attach_tui(socket_path: Path) -> None:
+    """Attach to the station on ``socket_path`` and show the TUI until the operator quits."""
+    async with StationClient(socket_path, rate_hz=REFRESH_HZ) as station:
+        app = GroundStationApp(station)
+        app.title = f"groundstation - {station.mission}"
+        await app.run_async()
 
 
-def run_tui(mission: Mission, *, sim: bool = False, log_path: Path | None = None) -> None:
-    """Open the TUI until the operator quits; leaving the station brings vehicles in offboard into HOLD."""
-    if sim:
-        with emulated(mission) as simulated:
-            _run(simulated, log_path)
-    else:
-        _run(mission, log_path)
-
-
-def _run(mission: Mission, log_path: Path | None) -> None:
-    with EngineThread(lambda: Station(mission, log_path=log_path)) as engine:
-        app = GroundStationApp(engine)
-        app.title = f"groundstation - {mission.name}"
-        app.run()
+def run_tui(mission_path: Path | None, socket_path: Path, *, sim: bool = False, log_path: Path | None = None) -> None:
+    """With ``mission_path``: start a station for it first (``log_path`` its flight log); then attach."""
+    if mission_path is not None:
+        assert log_path is not None
+        spawn_station(mission_path, socket_path, sim=sim, log_path=log_path)
+    asyncio.run(attach_tui(socket_path))
+    if station_listening(socket_path):
+        print(f"the station goes on serving on {socket_path} (it ends once nothing is armed and nobody is "
+              "attached); re-attach with `groundstation tui --attach`", file=sys.stderr)  # fmt: skip
