@@ -140,7 +140,7 @@ SOCKET = click.option("--socket", "socket_path", type=click.Path(dir_okay=False,
 @click.option("--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the flight log (JSON lines) here [default: flight-logs/<mission>-<UTC time>.jsonl].")
 @click.option("--exit-when-idle", is_flag=True,
-              help="End once no client is attached and nothing is armed for 10 s (as started by `tui MISSION`).")
+              help="End once no client is attached and nothing is armed for 5 s (as started by `tui MISSION`).")
 def serve(mission: Path, sim: bool, socket_path: Path | None, log_path: Path | None, exit_when_idle: bool) -> None:
     """Run the station headless behind a local control socket; `groundstation tui --attach` operates it."""
     from groundstation.flightlog import default_log_path

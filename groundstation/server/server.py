@@ -42,7 +42,8 @@ MAX_BACKLOG_BYTES = 1024 * 1024  # unsent bytes to one client before it is dropp
 RATE_HZ_RANGE = (0.5, 30.0)  # snapshot rates a client may ask for
 ATTACH_TIMEOUT_S = 5.0
 WATCH_PERIOD_S = 0.25
-IDLE_EXIT_S = 10.0  # with exit_when_idle: no client and nothing armed this long ends the station
+IDLE_EXIT_S = 5.0  # with exit_when_idle: no client and nothing armed this long ends the station
+FIRST_CLIENT_WAIT_S = 60.0  # the same before any client attached (the TUI that started it is on its way)
 
 
 class EventHistory:
@@ -64,7 +65,7 @@ class EventHistory:
 class OperatorWatch:
     """No client attached while a vehicle is airborne: every vehicle holds at once; after ``after_s`` still
     without one, all land (or RTL). With ``exit_when_idle``, ``idle`` is set once nobody is attached and nothing
-    is armed for :data:`IDLE_EXIT_S`."""
+    is armed for :data:`IDLE_EXIT_S` (:data:`FIRST_CLIENT_WAIT_S` before the first client)."""
 
     def __init__(self, station: Station, *, after_s: float, action: str, exit_when_idle: bool,
                  clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
@@ -75,15 +76,18 @@ class OperatorWatch:
         self._alone_since: float | None = None  # airborne without a client since then
         self._acted = False
         self._idle_since: float | None = None
+        self._ever_attached = False
 
     def attached(self) -> None:
         self.clients += 1
-        if self._alone_since is not None:
-            self._station.note("info", "operator attached: the vehicles stay in hold until commanded")
+        self._ever_attached = True
+        held = " (the vehicles stay in hold until commanded)" if self._alone_since is not None else ""
+        self._station.note("info", f"client attached ({self.clients} attached){held}")
         self._alone_since, self._acted = None, False
 
     def detached(self) -> None:
         self.clients -= 1
+        self._station.note("info", f"client left ({self.clients} attached)")
 
     async def run(self) -> None:
         while True:
@@ -96,7 +100,8 @@ class OperatorWatch:
         if self._exit_when_idle:
             idle = self.clients == 0 and not any(v.armed or v.in_air for v in vehicles)
             self._idle_since = (self._idle_since or now) if idle else None
-            if self._idle_since is not None and now - self._idle_since >= IDLE_EXIT_S:
+            wait_s = IDLE_EXIT_S if self._ever_attached else FIRST_CLIENT_WAIT_S
+            if self._idle_since is not None and now - self._idle_since >= wait_s:
                 self.idle.set()
         if self.clients or not any(v.in_air for v in vehicles):
             self._alone_since, self._acted = None, False
@@ -267,12 +272,15 @@ async def serve(mission: Mission, path: Path, *, log_path: Path | None, exit_whe
             async with ControlServer(station, history, watch, path, sim_pid=sim_pid):
                 station.note("info", f"station {mission.name!r} serving on {path}")
                 watcher = asyncio.ensure_future(watch.run())
+                waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(watch.idle.wait())]
                 try:
-                    await asyncio.wait([asyncio.ensure_future(stop.wait()), asyncio.ensure_future(watch.idle.wait())],
-                                       return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+                    await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
                 finally:
-                    watcher.cancel()
-                    await asyncio.gather(watcher, return_exceptions=True)
+                    for task in (watcher, *waits):
+                        task.cancel()
+                    await asyncio.gather(watcher, *waits, return_exceptions=True)
+                if watch.idle.is_set():
+                    station.note("info", "nobody attached and nothing armed: the station ends")
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
