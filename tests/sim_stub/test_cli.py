@@ -65,3 +65,30 @@ def test_in_process_swarm_writes_jsonl_truth_and_frees_its_ports(tmp_path):
     for port in (veh, veh + 1):
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
             again.bind(("127.0.0.1", port))  # released on exit
+
+
+def test_the_emulator_process_dies_with_the_process_that_started_it():
+    gcs, veh = free_port_blocks(1)
+    parent = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from sim_stub import SwarmProcess; "
+         f"s = SwarmProcess(count=1, gcs_base_port={gcs}, vehicle_base_port={veh}); print(s.pid, flush=True); "
+         "time.sleep(60)"], stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        child = int(parent.stdout.readline())
+        assert _alive(child)
+    finally:
+        parent.kill()  # SIGKILL: no cleanup code of the parent runs
+        parent.wait()
+        parent.stdout.close()
+    deadline = time.monotonic() + 15
+    while _alive(child):
+        assert time.monotonic() < deadline, "the emulator outlived its parent"
+        time.sleep(0.05)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
