@@ -9,7 +9,9 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
+from click.testing import CliRunner
 
+from groundstation.cli import main
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.mission.loader import parse_mission
 from groundstation.server.client import StationClient
@@ -82,3 +84,10 @@ async def test_a_client_of_another_protocol_version_is_told_so(served: tuple[Sta
     reply = json.loads(await reader.readline())
     writer.close()
     assert reply["type"] == "error" and "version 99" in reply["error"]
+
+
+def test_attaching_where_no_station_serves_says_so_in_one_line(tmp_path: Path) -> None:
+    result = CliRunner().invoke(main, ["tui", "--attach", "--socket", str(tmp_path / "none.sock")])
+    assert result.exit_code == 2
+    assert "no station serves on" in result.output and "groundstation serve MISSION" in result.output
+    assert "Traceback" not in result.output
