@@ -20,7 +20,6 @@ from sim_stub.control import ControlClient, dispatch
 from sim_stub.swarm import SwarmConfig, SwarmEngine
 from sim_stub.truth import VehicleTruth
 
-
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 

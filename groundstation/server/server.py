@@ -18,7 +18,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, Self, TextIO
 
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.headless import emulated
@@ -139,7 +139,7 @@ class ControlServer:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._checks: tuple[int, dict[str, str | None]] | None = None  # (tick count, answers) shared by clients
 
-    async def __aenter__(self) -> ControlServer:
+    async def __aenter__(self) -> Self:
         claim_socket_path(self.path)
         umask = os.umask(0o177)  # the socket is created 0600: only this user may connect
         try:

@@ -1,4 +1,6 @@
-"""Run the engine on its own thread and event loop, so that drawing the screen never delays the control loop.
+"""The engine on a thread and event loop of the screen's process: the TUI's pilot tests and the in-process mode
+of ``bench/tui_loop.py`` use it. ``groundstation tui`` does not: there the station is a process of its own
+(``groundstation.server``), because a thread shares the GIL and the garbage collector with the screen.
 
 Textual renders a frame synchronously (tens of milliseconds for a large terminal); on the same event loop that
 would make the fixed-rate loop late by as much. Here the Station lives on a thread of its own; the screen reads

@@ -111,6 +111,18 @@ def _gone(pid: int) -> bool:
         return True
 
 
+@contextmanager
+def _reaped(pids: list[int]) -> Iterator[list[int]]:
+    """Processes the test did not start itself (the station a TUI started, its emulator): SIGKILL whichever of
+    ``pids`` is still running at the end, so that a failing test leaves nothing behind."""
+    try:
+        yield pids
+    finally:
+        for pid in pids:
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
 async def _until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -186,12 +198,13 @@ async def test_a_hung_up_tui_leaves_a_station_that_lands_the_vehicles_then_ends(
     sock = tmp_path / "station.sock"
     mission = _mission_file(tmp_path, swarm.gcs_ports, after_s=5)
     tui_cmd = _groundstation("tui", str(mission), "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
-    with _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
+    with _reaped([]) as leftovers, _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
         await _until(lambda: station_listening(sock), 60, "the station listening")
         async with StationClient(sock) as client:
             await _until(lambda: "client attached (2 attached)" in _events(client), 30, "the TUI attached")
             station_pid = client.pid
             assert station_pid is not None and station_pid != tui.pid
+            leftovers.append(station_pid)
             await _fly_in_formation(client, swarm)
         tui.send_signal(signal.SIGHUP)  # what closing the operator's terminal does
         await _until(lambda: tui.poll() is not None, 15, "the TUI gone with its terminal")
@@ -205,11 +218,12 @@ async def test_the_emulator_never_outlives_the_station_that_started_it(tmp_path:
     sock = tmp_path / "station.sock"
     mission = _mission_file(tmp_path, [14540, 14541, 14542, 14543], after_s=30)  # --sim picks free ports
     tui_cmd = _groundstation("tui", str(mission), "--sim", "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
-    with _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
+    with _reaped([]) as leftovers, _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
         await _until(lambda: station_listening(sock), 60, "the station listening")
         async with StationClient(sock) as client:
             station_pid, sim_pid = client.pid, client.sim_pid
             assert station_pid is not None and sim_pid is not None
+            leftovers += [sim_pid, station_pid]
             tui.send_signal(signal.SIGHUP)
             await _until(lambda: tui.poll() is not None, 15, "the TUI gone with its terminal")
             assert station_listening(sock) and not _gone(sim_pid)  # the station and its emulator go on

@@ -17,8 +17,8 @@ from groundstation.mission.loader import parse_mission
 from groundstation.server.client import StationClient
 from groundstation.server.protocol import snapshot_from_wire, snapshot_to_wire
 from groundstation.server.server import ControlServer, EventHistory, OperatorWatch
-from groundstation.station import COMMANDS, Station
 from groundstation.state import StationSnapshot
+from groundstation.station import COMMANDS, Station
 from sim_stub.ports import free_port_blocks
 
 MISSION = """

@@ -70,9 +70,9 @@ def test_in_process_swarm_writes_jsonl_truth_and_frees_its_ports(tmp_path):
 def test_the_emulator_process_dies_with_the_process_that_started_it():
     gcs, veh = free_port_blocks(1)
     parent = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from sim_stub import SwarmProcess; "
+        [sys.executable, "-c", ("import time; from sim_stub import SwarmProcess; "
          f"s = SwarmProcess(count=1, gcs_base_port={gcs}, vehicle_base_port={veh}); print(s.pid, flush=True); "
-         "time.sleep(60)"], stdout=subprocess.PIPE, text=True)  # fmt: skip
+         "time.sleep(60)")], stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
         child = int(parent.stdout.readline())
         assert _alive(child)
