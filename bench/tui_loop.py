@@ -7,8 +7,7 @@ the same in every process). Modes:
 
 * ``headless``: the station process (``groundstation serve --sim``) driven by a bare client, nothing drawing;
 * ``tui``: the same with the TUI attached as a client in this process (headless driver, full rendering at the
-  TUI's refresh rate): what ``groundstation tui`` does;
-* ``tui-in-process``: the former design, the Station on a thread of the TUI's process (``EngineThread``).
+  TUI's refresh rate): what ``groundstation tui`` does.
 
 Target: ``tui`` within 1 ms of ``headless`` at p99 and no gap above 100 ms over ``--long`` (10 minutes).
 
@@ -32,16 +31,13 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.headless import emulated
 from groundstation.mission.loader import load_mission
 from groundstation.server.client import StationClient
 from groundstation.server.endpoint import station_listening
-from groundstation.station import Station
 from groundstation.tui import GroundStationApp, StationView
-from groundstation.tui.engine import EngineThread
 
 MISSION = Path(__file__).resolve().parent.parent / "missions" / "demo.yaml"
-MODES = ("headless", "tui", "tui-in-process")
+MODES = ("headless", "tui")
 SHAPE_EVERY_S = 15.0
 LONG_S = 600.0
 
@@ -114,13 +110,8 @@ async def _client_session(socket_path: Path, duration_s: float, size: tuple[int,
 def measure(mode: str, duration_s: float, size: tuple[int, int]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         log_path, socket_path = Path(tmp) / "flight.jsonl", Path(tmp) / "station.sock"
-        if mode == "tui-in-process":
-            with emulated(load_mission(MISSION)) as (flown, _), \
-                    EngineThread(lambda: Station(flown, log_path=log_path)) as engine:  # fmt: skip
-                start_s, end_s = asyncio.run(_in_process(engine, duration_s, size))
-        else:
-            with _station_process(log_path, socket_path):
-                start_s, end_s = asyncio.run(_client_session(socket_path, duration_s, size if mode == "tui" else None))
+        with _station_process(log_path, socket_path):
+            start_s, end_s = asyncio.run(_client_session(socket_path, duration_s, size if mode == "tui" else None))
         times, late = _ticks(log_path, start_s, end_s)
     gaps = np.diff(times) * 1e3
     return {
@@ -133,17 +124,12 @@ def measure(mode: str, duration_s: float, size: tuple[int, int]) -> dict[str, An
     }
 
 
-async def _in_process(engine: EngineThread, duration_s: float, size: tuple[int, int]) -> tuple[float, float]:
-    async with _maybe_tui(engine, size):
-        return await _fly(engine, duration_s)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0, help="seconds of formation flight per mode")
     parser.add_argument("--long", action="store_true", help=f"fly {LONG_S:g} s per mode (the issue's target)")
     parser.add_argument("--size", default="100x30", help="terminal size of the TUI, COLSxROWS")
-    parser.add_argument("--modes", default="headless,tui", help=f"comma-separated subset of {', '.join(MODES)}")
+    parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated subset of {', '.join(MODES)}")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args()
     duration_s = LONG_S if args.long else args.duration

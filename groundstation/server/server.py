@@ -99,7 +99,7 @@ class OperatorWatch:
         now = self._clock()
         if self._exit_when_idle:
             idle = self.clients == 0 and not any(v.armed or v.in_air for v in vehicles)
-            self._idle_since = (self._idle_since or now) if idle else None
+            self._idle_since = None if not idle else now if self._idle_since is None else self._idle_since
             wait_s = IDLE_EXIT_S if self._ever_attached else FIRST_CLIENT_WAIT_S
             if self._idle_since is not None and now - self._idle_since >= wait_s:
                 self.idle.set()

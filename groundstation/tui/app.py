@@ -1,11 +1,11 @@
-"""The operator TUI: a view over the engine. It polls ``Station.snapshot()`` at a human rate and sends commands.
+"""The operator TUI: a view over the engine (a station process, through ``groundstation.server.client``). It
+reads ``snapshot()`` at a human rate and sends commands.
 
 No control logic lives here: whether a command applies now comes from ``Station.check()``; the engine does it.
 """
 
 from __future__ import annotations
 
-import gc
 from collections.abc import Awaitable
 
 from rich.text import Text
@@ -97,19 +97,6 @@ class GroundStationApp(App[None]):
         self._buttons = list(self.query(Button).results())
         self.refresh_view()
         self.set_interval(1 / self._refresh_hz, self.refresh_view)
-        self.call_after_refresh(self._freeze_startup_objects)
-
-    def _freeze_startup_objects(self) -> None:
-        """Keep the objects alive since start-up out of the garbage collector's full passes.
-
-        A full collection over the screen's widgets holds the GIL for ~30 ms (measured), stalling the engine's
-        thread as well; frozen, it takes ~4 ms. Undone when the app unmounts.
-        """
-        gc.collect()
-        gc.freeze()
-
-    def on_unmount(self) -> None:
-        gc.unfreeze()
 
     # -- snapshots down ---------------------------------------------------------------------------------------
 

@@ -7,17 +7,10 @@ real MAVSDK client against sim_stub; every outcome judged on the emulator's grou
 from __future__ import annotations
 
 import asyncio
-import fcntl
 import os
 import signal
-import struct
-import subprocess
-import sys
-import termios
-import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -29,8 +22,8 @@ from groundstation.tui.screens import ConfirmScreen
 from sim_stub.api import Swarm
 from sim_stub.ports import free_port_blocks
 from sim_stub.truth import VehicleTruth
+from tests.processes import gone, groundstation, process, reaped, served, wait_listening
 
-ROOT = Path(__file__).resolve().parents[2]
 ALTITUDE_M = 3.0
 SPACING_M = 6.0
 ROLES = ("leader", "leader", "leader", "follower")
@@ -64,65 +57,6 @@ def swarm() -> Iterator[Swarm]:
         yield s
 
 
-@contextmanager
-def _process(cmd: list[str], output: Path, *, terminal: bool = False) -> Iterator[subprocess.Popen[bytes]]:
-    """Run ``cmd`` (on a 100x30 pseudo-terminal when ``terminal``: the TUI); kill it at the end if still alive."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "TERM": "xterm-256color"}
-    if terminal:
-        master, slave = os.openpty()
-        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
-        proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True)
-        os.close(slave)
-        drain = threading.Thread(target=_drain, args=(master, output), daemon=True)  # a full pty blocks the TUI
-        drain.start()
-    else:
-        with output.open("wb") as out:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env)
-    try:
-        yield proc
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait()
-        if terminal:
-            drain.join(timeout=5)
-
-
-def _drain(fd: int, output: Path) -> None:
-    with output.open("wb") as out:
-        try:
-            while data := os.read(fd, 65536):
-                out.write(data)
-        except OSError:  # EIO: every process on the terminal closed it
-            pass
-        finally:
-            os.close(fd)
-
-
-def _groundstation(*args: str) -> list[str]:
-    return [sys.executable, "-m", "groundstation", *args]
-
-
-def _gone(pid: int) -> bool:
-    """The process ``pid`` ended (a zombie counts as ended)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
-
-
-@contextmanager
-def _reaped(pids: list[int]) -> Iterator[list[int]]:
-    """Processes the test did not start itself (the station a TUI started, its emulator): SIGKILL whichever of
-    ``pids`` is still running at the end, so that a failing test leaves nothing behind."""
-    try:
-        yield pids
-    finally:
-        for pid in pids:
-            if not _gone(pid):
-                os.kill(pid, signal.SIGKILL)
-
-
 async def _until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -152,12 +86,9 @@ async def _fly_in_formation(client: StationClient, swarm: Swarm) -> None:
 async def test_killed_and_closed_tuis_leave_the_vehicles_holding_and_a_killed_station_leaves_them_to_px4(
     swarm: Swarm, tmp_path: Path
 ) -> None:
-    sock = tmp_path / "station.sock"
     mission = _mission_file(tmp_path, swarm.gcs_ports, after_s=30)
-    with _process(_groundstation("serve", str(mission), "--socket", str(sock), "--log", str(tmp_path / "f.jsonl")),
-                  tmp_path / "serve.txt") as station:  # fmt: skip
-        await _until(lambda: station_listening(sock), 30, "the station listening")
-        with _process(_groundstation("tui", "--attach", "--socket", str(sock)), tmp_path / "tui.txt",
+    async with served(mission, tmp_path) as (station, sock):
+        with process(groundstation("tui", "--attach", "--socket", str(sock)), tmp_path / "tui.txt",
                       terminal=True) as tui:  # fmt: skip
             async with StationClient(sock) as client:
                 await _until(lambda: "client attached (2 attached)" in _events(client), 30, "the TUI attached")
@@ -197,9 +128,9 @@ async def test_a_hung_up_tui_leaves_a_station_that_lands_the_vehicles_then_ends(
 ) -> None:
     sock = tmp_path / "station.sock"
     mission = _mission_file(tmp_path, swarm.gcs_ports, after_s=5)
-    tui_cmd = _groundstation("tui", str(mission), "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
-    with _reaped([]) as leftovers, _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
-        await _until(lambda: station_listening(sock), 60, "the station listening")
+    tui_cmd = groundstation("tui", str(mission), "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
+    with reaped([]) as leftovers, process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
+        await wait_listening(sock)
         async with StationClient(sock) as client:
             await _until(lambda: "client attached (2 attached)" in _events(client), 30, "the TUI attached")
             station_pid = client.pid
@@ -210,22 +141,22 @@ async def test_a_hung_up_tui_leaves_a_station_that_lands_the_vehicles_then_ends(
         await _until(lambda: tui.poll() is not None, 15, "the TUI gone with its terminal")
         await _until(_all(swarm, lambda t: t.mode == "AUTO.LOITER" and t.armed), 15, "all holding")
         await _until(_all(swarm, lambda t: t.landed and not t.armed), 60, "all landed after no operator for 5 s")
-        await _until(lambda: _gone(station_pid), 30, "the station ended once nothing was armed")
+        await _until(lambda: gone(station_pid), 30, "the station ended once nothing was armed")
     assert not sock.exists()
 
 
 async def test_the_emulator_never_outlives_the_station_that_started_it(tmp_path: Path) -> None:
     sock = tmp_path / "station.sock"
     mission = _mission_file(tmp_path, [14540, 14541, 14542, 14543], after_s=30)  # --sim picks free ports
-    tui_cmd = _groundstation("tui", str(mission), "--sim", "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
-    with _reaped([]) as leftovers, _process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
-        await _until(lambda: station_listening(sock), 60, "the station listening")
+    tui_cmd = groundstation("tui", str(mission), "--sim", "--socket", str(sock), "--log", str(tmp_path / "f.jsonl"))
+    with reaped([]) as leftovers, process(tui_cmd, tmp_path / "tui.txt", terminal=True) as tui:
+        await wait_listening(sock)
         async with StationClient(sock) as client:
             station_pid, sim_pid = client.pid, client.sim_pid
             assert station_pid is not None and sim_pid is not None
             leftovers += [sim_pid, station_pid]
             tui.send_signal(signal.SIGHUP)
             await _until(lambda: tui.poll() is not None, 15, "the TUI gone with its terminal")
-            assert station_listening(sock) and not _gone(sim_pid)  # the station and its emulator go on
+            assert station_listening(sock) and not gone(sim_pid)  # the station and its emulator go on
             os.kill(station_pid, signal.SIGKILL)
-            await _until(lambda: _gone(sim_pid), 15, "the emulator gone with the station")
+            await _until(lambda: gone(sim_pid), 15, "the emulator gone with the station")

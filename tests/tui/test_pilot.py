@@ -1,4 +1,5 @@
-"""The operator's keys fly real vehicles: the TUI over the real Station and MAVSDK client, against sim_stub.
+"""The operator's keys fly real vehicles: the TUI as a client of a real station process (`groundstation serve`)
+and its MAVSDK client, against sim_stub.
 
 Every outcome is judged on the emulator's ground truth (or, for the link, on what the operator sees).
 """
@@ -9,23 +10,22 @@ import asyncio
 import itertools
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 from textual.widgets import Button
 
 from groundstation.core import make_formation
-from groundstation.mission.loader import parse_mission
-from groundstation.mission.schema import Mission
-from groundstation.station import Station
+from groundstation.server.client import StationClient
 from groundstation.tui import GroundStationApp
-from groundstation.tui.engine import EngineThread
 from groundstation.tui.fleet import FleetTable
 from groundstation.tui.screens import ConfirmScreen
 from groundstation.tui.status import StatusBar
 from sim_stub.api import Swarm
 from sim_stub.ports import free_port_blocks
 from sim_stub.truth import VehicleTruth
+from tests.processes import attached
 
 ALTITUDE_M = 4.0
 SPACING_M = 6.0
@@ -41,12 +41,14 @@ steps: [takeoff, {{formation: square}}, {{hold: 5}}, land]
 """
 
 
-def _mission(gcs_ports: list[int]) -> Mission:
+def _mission(tmp_path: Path, gcs_ports: list[int]) -> Path:
     fleet = "\n".join(
         f"  - {{system_id: {i + 1}, connection: 'udpin://127.0.0.1:{port}', role: {ROLES[i]}}}"
         for i, port in enumerate(gcs_ports)
     )
-    return parse_mission(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet))
+    path = tmp_path / "mission.yaml"
+    path.write_text(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet))
+    return path
 
 
 @pytest.fixture
@@ -64,7 +66,7 @@ def swarm() -> Iterator[Swarm]:
         yield s
 
 
-async def _until(predicate: Callable[[], bool], timeout_s: float, what: str, station: EngineThread) -> None:
+async def _until(predicate: Callable[[], bool], timeout_s: float, what: str, station: StationClient) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if time.monotonic() > deadline:
@@ -85,8 +87,8 @@ def _in_shape(truth: list[VehicleTruth], shape: str, tolerance_m: float = 1.0) -
     return bool(np.max(np.abs(_distances(actual) - _distances(nominal))) < tolerance_m)
 
 
-async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_key(swarm: Swarm) -> None:
-    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_key(swarm: Swarm, tmp_path: Path) -> None:
+    async with attached(_mission(tmp_path, swarm.gcs_ports), tmp_path) as station:
         app = GroundStationApp(station)
 
         async def until(what: str, predicate: Callable[[list[VehicleTruth]], bool], timeout_s: float) -> None:
@@ -129,8 +131,8 @@ async def test_keys_arm_take_off_fly_a_picked_formation_and_kill_needs_a_second_
         )
 
 
-async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm) -> None:
-    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm, tmp_path: Path) -> None:
+    async with attached(_mission(tmp_path, swarm.gcs_ports), tmp_path) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
             connect = app.query_one("#fleet-connect", Button)
@@ -150,8 +152,8 @@ async def test_a_dropped_link_turns_its_row_lost(swarm: Swarm) -> None:
             assert str(table.get_cell("2", "link")).startswith("ok")
 
 
-async def test_mission_runs_pauses_and_aborts_from_the_keys(swarm: Swarm) -> None:
-    with EngineThread(lambda: Station(_mission(swarm.gcs_ports))) as station:
+async def test_mission_runs_pauses_and_aborts_from_the_keys(swarm: Swarm, tmp_path: Path) -> None:
+    async with attached(_mission(tmp_path, swarm.gcs_ports), tmp_path) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("c")
