@@ -17,6 +17,7 @@ from typing import Any, Self
 from groundstation.errors import CommandRefused, GroundStationError, LinkError
 from groundstation.server.protocol import (
     MAX_LINE_BYTES,
+    PER_VEHICLE,
     ProtocolError,
     check_key,
     decode,
@@ -122,7 +123,9 @@ class StationClient:
     def check(self, command: str, system_id: int | None = None) -> str | None:
         if self._lost is not None:
             return f"station not reachable: {self._lost}"
-        return self._checks.get(check_key(command, system_id), f"unknown command {command!r} or vehicle")
+        if system_id is not None and command in PER_VEHICLE:
+            return self._checks.get(check_key(command, system_id), f"no vehicle {system_id} in this mission")
+        return self._checks.get(command, f"unknown command {command!r}")
 
     # -- commands: request/response --------------------------------------------------------------------
 

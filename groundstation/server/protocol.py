@@ -6,7 +6,8 @@ Every message is one JSON object on one line with ``"v": VERSION`` and a ``"type
   (``id``, ``name``: a :data:`COMMAND_METHODS` name, ``args``: its keyword arguments);
 * station -> client ``hello`` (``mission``, ``pid``, ``events``: the whole event history), then ``snapshot`` at
   the client's rate (``snapshot`` without its events, ``events``: those since the last message, ``checks``: what
-  ``Station.check`` says of every command for the fleet and each vehicle), and ``result`` per command
+  ``Station.check`` says of every command for the fleet and of the :data:`PER_VEHICLE` ones for each vehicle),
+  and ``result`` per command
   (``id``, ``ok``, ``reason`` when refused, ``error`` when it failed otherwise).
 
 A message of another version is refused with an ``error`` message and the connection closed.
@@ -15,7 +16,7 @@ A message of another version is refused with an ``error`` message and the connec
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from typing import Any
 
 from groundstation.state import (
@@ -37,6 +38,8 @@ COMMAND_METHODS: dict[str, tuple[str, ...]] = {
     "hold": ("system_id",), "land": ("system_id",), "rtl": ("system_id",), "kill": ("system_id",),
     "run_mission": (), "pause_mission": (), "resume_mission": (), "abort_mission": (),
 }  # fmt: skip
+# Commands a snapshot message says the availability of for each vehicle (the fleet's answer stands for the rest).
+PER_VEHICLE = tuple(name for name, args in COMMAND_METHODS.items() if "system_id" in args)
 
 
 class ProtocolError(Exception):
@@ -76,10 +79,11 @@ def event_from_wire(data: dict[str, Any]) -> Event:
 
 def snapshot_to_wire(snapshot: StationSnapshot) -> dict[str, Any]:
     """The snapshot as JSON-able data, without its events (they travel once each, as ``events``)."""
-    data = asdict(snapshot)
-    del data["events"]
-    for vehicle in data["vehicles"]:
-        vehicle["role"], vehicle["link"] = vehicle["role"].value, vehicle["link"].value
+    data = {f.name: getattr(snapshot, f.name) for f in fields(snapshot) if f.name != "events"}  # shallow: fast
+    data["vehicles"] = [{f.name: getattr(v, f.name) for f in fields(v)} | {"role": v.role.value, "link": v.link.value}
+                        for v in snapshot.vehicles]  # fmt: skip
+    data["obstacles"] = [asdict(o) for o in snapshot.obstacles]
+    data["loop"] = asdict(snapshot.loop)
     return data
 
 

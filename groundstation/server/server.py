@@ -27,6 +27,7 @@ from groundstation.server.endpoint import claim_socket_path
 from groundstation.server.protocol import (
     COMMAND_METHODS,
     MAX_LINE_BYTES,
+    PER_VEHICLE,
     ProtocolError,
     check_key,
     decode,
@@ -42,6 +43,7 @@ MAX_BACKLOG_BYTES = 1024 * 1024  # unsent bytes to one client before it is dropp
 RATE_HZ_RANGE = (0.5, 30.0)  # snapshot rates a client may ask for
 ATTACH_TIMEOUT_S = 5.0
 WATCH_PERIOD_S = 0.25
+PUSH_PHASE = 0.5  # snapshots go out half a tick period after a tick started
 IDLE_EXIT_S = 5.0  # with exit_when_idle: no client and nothing armed this long ends the station
 FIRST_CLIENT_WAIT_S = 60.0  # the same before any client attached (the TUI that started it is on its way)
 
@@ -198,23 +200,31 @@ class ControlServer:
             self._tasks.discard(asyncio.current_task())  # type: ignore[arg-type]
 
     async def _push(self, writer: asyncio.StreamWriter, period_s: float, last: int) -> None:
-        """Snapshots at the client's rate, with the events since the last one and the commands' availability."""
+        """Snapshots at the client's rate, with the events since the last one and the commands' availability;
+        each sent mid-way between two control ticks, so that building it (~1-2 ms) never delays a tick."""
+        station = self._station
+        tick_s = 1.0 / station.mission.rate_hz
         while not writer.is_closing():
+            snapshot = station.snapshot()
             events, last = self._history.since(last)
-            writer.write(encode("snapshot", snapshot=snapshot_to_wire(self._station.snapshot()),
-                                events=[event_to_wire(e) for e in events], checks=self._availability()))  # fmt: skip
+            writer.write(encode("snapshot", snapshot=snapshot_to_wire(snapshot), events=[event_to_wire(e) for e in events],
+                                checks=self._availability(snapshot.loop.ticks)))  # fmt: skip
             if writer.transport.get_write_buffer_size() > MAX_BACKLOG_BYTES:
                 writer.transport.abort()  # it stopped reading: drop it rather than hold its backlog
                 return
-            await asyncio.sleep(period_s)
+            now = station.clock()
+            due = now + period_s  # then moved on to the middle of a tick period (ticks: snapshot.time_s + k tick_s)
+            due += (PUSH_PHASE * tick_s - (due - snapshot.time_s)) % tick_s
+            await asyncio.sleep(due - now)
 
-    def _availability(self) -> dict[str, str | None]:
-        """``Station.check`` of every command for the fleet and each vehicle, once per control tick."""
+    def _availability(self, tick: int) -> dict[str, str | None]:
+        """``Station.check`` of every command for the fleet, and of those aimed at one vehicle for each, computed
+        once per control tick ``tick`` whatever the number of clients."""
         station = self._station
-        tick = station.snapshot().loop.ticks
         if self._checks is None or self._checks[0] != tick:
-            targets = [None, *station.system_ids]
-            self._checks = tick, {check_key(c, s): station.check(c, s) for c in COMMANDS for s in targets}
+            answers = {c: station.check(c) for c in COMMANDS}
+            answers |= {check_key(c, s): station.check(c, s) for c in PER_VEHICLE for s in station.system_ids}
+            self._checks = tick, answers
         return self._checks[1]
 
     async def _command(self, writer: asyncio.StreamWriter, message: dict[str, Any]) -> None:
