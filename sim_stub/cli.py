@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 import click
 
 from sim_stub import links, px4
+from sim_stub.api import exit_with_parent
 from sim_stub.control import serve
 from sim_stub.geo import Geodetic
 from sim_stub.kinematics import DEFAULT_RESPONSE, RESPONSES
@@ -203,13 +204,17 @@ def _hinted(option: str, parse: Callable[..., T], *args: Any) -> T:
               help="MAVLink 2 signing key (64 hex digits; or env SIM_STUB_SIGNING_KEY): sign everything, refuse "
                    "unsigned frames")
 @click.option("--quiet", "-q", is_flag=True, help="do not print the event log to stderr")
+@click.option("--parent-pid", type=int, default=None,
+              help="exit (SIGTERM) when this process, the one starting the emulator, dies (Linux)")
 def main(vehicles: int, gcs_base_port: int, vehicle_base_port: int, sysid_offset: int, home: str, layout: str,
          ground_alt: str | None, rates: str, response: str, estimate_errors: bool | None, physics_hz: float, gps_delay: float,
          params: tuple[str, ...], faults: tuple[str, ...],
          loss_up: float, loss_down: float, latency_ms: float, jitter_ms: float, truth_log: str | None,
          truth_log_hz: float, control_port: int | None, seed: int | None, link: str, signing_key_file: str | None,
-         quiet: bool) -> None:
+         quiet: bool, parent_pid: int | None) -> None:
     """Emulate VEHICLES PX4 quadcopters that MAVSDK and QGroundControl accept as PX4."""
+    if parent_pid is not None:
+        exit_with_parent(parent_pid)
     if sysid_offset + vehicles > 250:
         raise click.BadParameter("system ids must stay within 1..250", param_hint="--sysid-offset")
     layout_ne, spacing = _hinted("--layout", _layout, layout, vehicles)

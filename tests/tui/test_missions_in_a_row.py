@@ -1,5 +1,6 @@
 """An operator flies the mission twice from the TUI (`m`, then `m` again once everyone has landed) on uneven
-ground: the real Station over the real MAVSDK client against sim_stub, judged on the emulator's truth.
+ground: the TUI as a client of a real station process and its MAVSDK client against sim_stub, judged on the
+emulator's truth.
 
 After the first landing PX4 (and the emulator) sit in OFFBOARD while disarmed, where arming without setpoints is
 denied: the second mission only flies because the station selects HOLD first. The homes are 1 m and 3 m apart:
@@ -8,14 +9,14 @@ each vehicle takes off and holds the mission altitude above its own home (the de
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from groundstation.station import Station
 from groundstation.tui import GroundStationApp
-from groundstation.tui.engine import EngineThread
 from sim_stub.api import Swarm
+from tests.processes import attached
 from tests.tui.test_pilot import ALTITUDE_M, _mission, _until, parked_swarm
 
 SHORT = "[takeoff, {formation: square}, {hold: 3}, land]"  # what matters is the turnaround
@@ -29,8 +30,9 @@ def uneven() -> Iterator[Swarm]:
         yield s
 
 
-async def test_pressing_m_twice_flies_the_mission_twice_each_vehicle_above_its_own_home(uneven: Swarm) -> None:
-    with EngineThread(lambda: Station(_mission(uneven.gcs_ports, SHORT))) as station:
+async def test_pressing_m_twice_flies_the_mission_twice_each_vehicle_above_its_own_home(uneven: Swarm,
+                                                                                       tmp_path: Path) -> None:
+    async with attached(_mission(tmp_path, uneven.gcs_ports, SHORT), tmp_path) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("c")
