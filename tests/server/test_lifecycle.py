@@ -120,7 +120,7 @@ async def test_killed_and_closed_tuis_leave_the_vehicles_holding_and_a_killed_st
             await _until(_all(swarm, lambda t: t.mode == "OFFBOARD"), 15, "all in OFFBOARD again")
             station.send_signal(signal.SIGKILL)  # no station: only PX4's offboard-loss failsafe is left
             await _until(_all(swarm, lambda t: t.mode == "AUTO.LAND" or t.landed), 15, "all landing on their own")
-    assert sum("offboard control lost" in text for _, _, text in swarm.events()) == 4
+    assert sum("offboard lost" in text for _, _, text in swarm.events()) == 4  # PX4: "Failsafe: offboard lost, ..."
 
 
 async def test_a_hung_up_tui_leaves_a_station_that_lands_the_vehicles_then_ends(
