@@ -7,8 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -44,26 +42,13 @@ def test_core_is_pure() -> None:
     assert _offenders(files, forbidden) == []
 
 
-def test_core_does_not_import_the_outer_layers() -> None:
-    outer = tuple(
-        f"groundstation.{m}" for m in ("link", "mission", "loop", "station", "tui", "cli", "flightlog", "sim")
-    )
-    assert _offenders(_sources("groundstation/core"), outer) == []
+def test_the_import_contracts_hold() -> None:
+    """The layers and confinements of pyproject.toml's ``[tool.importlinter]`` (MAVSDK only in ``link/``, Textual
+    only in ``tui/``, a core without I/O libraries, an emulator independent of the station): import-linter, on
+    the real import graph (indirect imports included where the contract says so)."""
+    from importlinter.cli import lint_imports
 
-
-@pytest.mark.parametrize("package", ["groundstation/core", "groundstation/mission", "sim_stub"])
-def test_only_link_imports_mavsdk(package: str) -> None:
-    assert _offenders(_sources(package), ("mavsdk",)) == []
-
-
-def test_mavsdk_is_confined_to_the_link_package() -> None:
-    files = [p for p in _sources("groundstation") if "link" not in p.relative_to(ROOT / "groundstation").parts]
-    assert _offenders(files, ("mavsdk",)) == []
-
-
-def test_textual_is_confined_to_the_tui_package() -> None:
-    files = [p for p in _sources("groundstation") if p.relative_to(ROOT / "groundstation").parts[0] != "tui"]
-    assert _offenders(files, ("textual",)) == []
+    assert lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True) == 0
 
 
 # The lockstep simulator is the station closed around the emulator's plant (SwarmEngine), in one process and in
@@ -71,8 +56,7 @@ def test_textual_is_confined_to_the_tui_package() -> None:
 LOCKSTEP = ROOT / "groundstation" / "sim" / "lockstep.py"
 
 
-def test_emulator_and_station_do_not_import_each_other() -> None:
-    assert _offenders(_sources("sim_stub"), ("groundstation",)) == []
+def test_only_the_lockstep_simulator_imports_the_emulator() -> None:
     assert _offenders([p for p in _sources("groundstation") if p != LOCKSTEP], ("sim_stub",)) == []
 
 
