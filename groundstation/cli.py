@@ -116,6 +116,31 @@ def fly(mission: Path, sim: bool, as_json: bool, log_path: Path | None, gcs_base
     sys.exit(code)
 
 
+def _recovery_command(name: str, what: str) -> None:
+    @main.command(name, help=f"{what} every vehicle of MISSION's fleet in the air that can hear (e.g. after a `fly` "
+                             "that failed); exit 1 naming the vehicles that could not.")
+    @MISSION
+    @click.option("--gcs-base-port", type=click.IntRange(1, 65535), default=None,
+                  help="Listen for vehicle i on udpin://127.0.0.1:(P + i) instead of the mission's connections.")
+    def command(mission: Path, gcs_base_port: int | None) -> None:
+        import asyncio
+
+        from groundstation.headless import recover, with_gcs_ports
+        from groundstation.mission.loader import load_mission
+
+        with user_errors():
+            loaded = load_mission(mission)
+            if gcs_base_port is not None:
+                loaded = with_gcs_ports(loaded, gcs_base_port)
+            code = asyncio.run(recover(loaded, name, err=sys.stderr))
+        sys.exit(code)
+
+
+_recovery_command("land", "Land")
+_recovery_command("hold", "Hold (position hold)")
+_recovery_command("rtl", "Return to launch and land")
+
+
 @main.command()
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,

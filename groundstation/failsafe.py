@@ -3,16 +3,22 @@
 Rules (each decision becomes one :class:`FailsafeAction`, which the station turns into an Event and commands):
 
 - position telemetry older than ``limits.stale_after_s`` marks a vehicle STALE (LOST if its heartbeats stopped
-  too), older than ``lost_after_s`` LOST. In formation, a follower going stale is dropped (the others go on) and is commanded to hold
-  when it comes back; a leader going stale makes everyone hold.
+  too), older than ``lost_after_s`` LOST; so does frozen telemetry (positions arriving but position and velocity
+  unchanged beyond PX4's hover noise for ``stale_after_s``, see ``link.telemetry.UNCHANGED_POSITION_M``) in the
+  air, which makes the vehicle LOST. In formation, a follower going stale or lost is dropped (the others go on)
+  and commanded to hold (its uplink may still work), again when it comes back; a leader makes everyone hold.
+- a vehicle flying in the formation that leaves OFFBOARD without the station asking (PX4's own failsafe, an RC
+  takeover) is out of the formation and keeps what it does: a follower is dropped, a leader makes the others hold.
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
   everyone holds).
-- two vehicles in formation closer than ``limits.min_separation_m``, or predicted to come closer by the safety
-  filter even on its braking plan (``core.safety``: the predicted closest approach, braking distance included,
-  when the filter found no command that keeps the guarantee): the pair stops (holds; with a leader, all) before
-  the breach.
+- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped or
+  lost vehicle counts at its last known position), or predicted to come closer by the safety filter even on its
+  braking plan (``core.safety``: the predicted closest approach, braking distance included, when the filter found
+  no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a leader, all)
+  before the breach.
 - battery under ``limits.low_battery_pct`` in the air: that vehicle lands (a leader: the others hold).
+- no hold overrides a vehicle's own safety action (landing or returning): see :meth:`FailsafeMonitor.own_action`.
 """
 
 from __future__ import annotations
@@ -29,11 +35,18 @@ from groundstation.mission.schema import Mission
 from groundstation.state import LinkStatus
 
 FENCE_LOOKAHEAD_MARGIN_S = 0.5  # added to the time to brake from full speed
+# A noise-free vehicle (the emulator's ``fast`` profile) hovering reports the same values for ever; unchanged
+# values count as frozen only when they say the vehicle moves, or the station commands it to, faster than these.
+FROZEN_REPORTED_SPEED_MPS = 0.05
+FROZEN_COMMANDED_SPEED_MPS = 0.3
+SAFETY_MODES = ("LAND", "RETURN_TO_LAUNCH")  # a vehicle in one of these is doing its own safety action
+PILOT_MODES = ("MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE")
 
 
 @dataclass(frozen=True)
 class FailsafeAction:
-    """``kind``: "note" (event only), "drop" (leaves the formation), "hold_vehicle", "land_vehicle", "hold_all"."""
+    """``kind``: "note" (event only), "drop" (leaves the formation and is held), "left" (left the formation by
+    itself: no command), "hold_vehicle", "land_vehicle", "hold_all"."""
 
     kind: str
     system_id: int | None
@@ -60,6 +73,7 @@ class FailsafeMonitor:
         self._status = {sid: LinkStatus.NOT_CONNECTED for sid in ids}
         self._dropped: set[int] = set()  # left the formation over their link: hold them when they come back
         self._landing: set[int] = set()
+        self._offboard: set[int] = set()  # seen flying in OFFBOARD in this formation flight
         self._pairs: set[frozenset[int]] = set()
         self._fenced: set[int] = set()
         self.min_separation_now_m: float | None = None
@@ -72,10 +86,33 @@ class FailsafeMonitor:
         """A new formation flight starts: separation and fence decisions may fire again."""
         self._pairs.clear()
         self._fenced.clear()
+        self._offboard.clear()
 
-    def classify(self, telemetry: VehicleTelemetry | None, now_s: float) -> LinkStatus:
+    def own_action(self, system_id: int, telemetry: VehicleTelemetry | None) -> bool:
+        """The vehicle is landing or returning on its own safety action (PX4's or this station's low-battery
+        land): no hold may override it."""
+        return system_id in self._landing or (telemetry is not None and telemetry.flight_mode in SAFETY_MODES)
+
+    def frozen_s(self, telemetry: VehicleTelemetry, now_s: float, commanded_mps: float = 0.0) -> float:
+        """How long the telemetry of a vehicle in the air has been frozen (0: it is not)."""
+        unchanged = telemetry.unchanged_s(now_s)
+        if not telemetry.in_air or unchanged <= 0.0:
+            return 0.0
+        vel = telemetry.vel_ned_mps
+        moving = vel is not None and float(np.hypot(vel[0], vel[1])) > FROZEN_REPORTED_SPEED_MPS
+        return unchanged if moving or commanded_mps > FROZEN_COMMANDED_SPEED_MPS else 0.0
+
+    def age_s(self, telemetry: VehicleTelemetry | None, now_s: float, commanded_mps: float = 0.0) -> float:
+        """Age of what the station knows of a vehicle: since its last position, or since its telemetry froze."""
+        if telemetry is None:
+            return np.inf
+        return max(telemetry.link_age_s(now_s), self.frozen_s(telemetry, now_s, commanded_mps))
+
+    def classify(self, telemetry: VehicleTelemetry | None, now_s: float, commanded_mps: float = 0.0) -> LinkStatus:
         if telemetry is None or not np.isfinite(telemetry.position_time_s):
             return LinkStatus.NOT_CONNECTED
+        if self.frozen_s(telemetry, now_s, commanded_mps) > self._limits.stale_after_s:
+            return LinkStatus.LOST
         age = telemetry.link_age_s(now_s)
         if age > self._limits.lost_after_s:
             return LinkStatus.LOST
@@ -90,10 +127,15 @@ class FailsafeMonitor:
         pos_ned_m: np.ndarray,
         streaming: set[int],
         formation_active: bool,
+        commanded_mps: np.ndarray | None = None,
     ) -> list[FailsafeAction]:
-        """Link, battery and separation decisions for this tick; ``pos_ned_m`` (N, 3) in fleet order (NaN rows)."""
-        actions = [a for sid in self._ids for a in self._link(sid, telemetry.get(sid), now_s, streaming,
-                                                            formation_active)]  # fmt: skip
+        """Link, mode, battery and separation decisions for this tick; ``pos_ned_m`` (N, 3) in fleet order (NaN
+        rows); ``commanded_mps`` (N,) the horizontal speeds commanded at the last tick."""
+        cmd = np.zeros(len(self._ids)) if commanded_mps is None else commanded_mps
+        actions = [a for k, sid in enumerate(self._ids)
+                   for a in self._link(sid, telemetry.get(sid), now_s, streaming, formation_active, float(cmd[k]))]  # fmt: skip
+        if formation_active:
+            actions += [a for sid in self._ids if sid in streaming for a in self._mode(sid, telemetry.get(sid))]
         actions += self._battery(telemetry)
         actions += self._separation(pos_ned_m, telemetry, streaming, formation_active)
         return actions
@@ -108,16 +150,24 @@ class FailsafeMonitor:
                                     streaming))  # fmt: skip
 
     def _pair_stop(self, i: int, j: int, why: str, streaming: set[int]) -> Iterable[FailsafeAction]:
+        """The members of the pair flying in the formation stop (a leader among them: all); a pair of which
+        neither is in the formation is only reported (the station commands neither)."""
         pair = frozenset((i, j))
-        if pair in self._pairs or i not in streaming or j not in streaming:
+        if pair in self._pairs:
             return
         self._pairs.add(pair)
-        text = f"vehicles {i} and {j} {why} (< {self._limits.min_separation_m:g} m): the pair stops"
-        if i in self._leaders or j in self._leaders:
-            yield FailsafeAction("hold_all", i, f"{text}; a leader, so all vehicles hold", level="error")
+        text = f"vehicles {i} and {j} {why} (< {self._limits.min_separation_m:g} m)"
+        flying = [k for k in (i, j) if k in streaming]
+        if not flying:
+            yield FailsafeAction("note", i, f"{text}; neither is in the formation", level="error")
+        elif any(k in self._leaders for k in flying):
+            yield FailsafeAction("hold_all", flying[0], f"{text}: the pair stops; a leader, so all vehicles hold",
+                                 level="error")  # fmt: skip
         else:
-            yield FailsafeAction("hold_vehicle", i, text, level="error")
-            yield FailsafeAction("hold_vehicle", j, text, level="error")
+            out = [k for k in (i, j) if k not in streaming]
+            why_out = f" (vehicle {out[0]} is out of the formation)" if out else ""
+            for k in flying:
+                yield FailsafeAction("hold_vehicle", k, f"{text}: the pair stops{why_out}", level="error")
 
     def restrict(
         self, cmd_ned_mps: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, streaming: set[int]
@@ -154,12 +204,14 @@ class FailsafeMonitor:
         now_s: float,
         streaming: set[int],
         formation_active: bool,
+        commanded_mps: float,
     ) -> Iterable[FailsafeAction]:
-        old, new = self._status[sid], self.classify(tel, now_s)
+        old, new = self._status[sid], self.classify(tel, now_s, commanded_mps)
         self._status[sid] = new
         if new == old or new == LinkStatus.NOT_CONNECTED:
             return
         age = np.inf if tel is None else tel.link_age_s(now_s)
+        frozen = 0.0 if tel is None else self.frozen_s(tel, now_s, commanded_mps)
         if new == LinkStatus.OK:
             if sid in self._dropped:
                 self._dropped.discard(sid)
@@ -167,7 +219,9 @@ class FailsafeMonitor:
             elif old != LinkStatus.NOT_CONNECTED:
                 yield FailsafeAction("note", sid, f"vehicle {sid} link back", level="info")
             return
-        what = f"vehicle {sid} {new.value}: telemetry {age:.1f} s old"
+        what = (f"vehicle {sid} {new.value}: telemetry frozen for {frozen:.1f} s (position and velocity unchanged "
+                f"while it arrives)" if frozen > self._limits.stale_after_s
+                else f"vehicle {sid} {new.value}: telemetry {age:.1f} s old")  # fmt: skip
         if old != LinkStatus.OK:
             yield FailsafeAction("note", sid, what)
         elif formation_active and sid in streaming:
@@ -177,9 +231,34 @@ class FailsafeMonitor:
                     "hold_all", sid, f"{what}; leader lost, all vehicles hold", level="error"
                 )
             else:
-                yield FailsafeAction("drop", sid, f"{what}; dropped from the formation, the others go on")
+                yield FailsafeAction("drop", sid, f"{what}; dropped from the formation and held, the others go on")
         else:
             yield FailsafeAction("note", sid, what)
+
+    def _mode(self, sid: int, tel: VehicleTelemetry | None) -> Iterable[FailsafeAction]:
+        """A vehicle of the formation seen in OFFBOARD that is now in another mode left it by itself."""
+        if tel is None:
+            return
+        if tel.flight_mode == "OFFBOARD":
+            self._offboard.add(sid)
+            return
+        if sid not in self._offboard:
+            return  # not switched yet (the formation is starting)
+        self._offboard.discard(sid)
+        mode = tel.flight_mode
+        if mode in PILOT_MODES:
+            who = "a pilot took it (RC takeover)"
+        elif mode in ("HOLD", *SAFETY_MODES):
+            who = "PX4's failsafe (offboard loss, battery, geofence or GPS)"
+        else:
+            who = "PX4 or another ground station"
+        said = f"; PX4 said: {tel.last_status_text!r}" if tel.last_status_text else ""
+        text = f"vehicle {sid} left OFFBOARD without the station asking: {who} switched it to {mode}{said}"
+        if sid in self._leaders:
+            yield FailsafeAction("hold_all", sid, f"{text}; leader out of the formation, the others hold",
+                                 level="error")  # fmt: skip
+        else:
+            yield FailsafeAction("left", sid, f"{text}; out of the formation, the others go on", level="error")
 
     def _battery(self, telemetry: Mapping[int, VehicleTelemetry]) -> Iterable[FailsafeAction]:
         for sid in self._ids:

@@ -31,6 +31,7 @@ from groundstation.state import Obstacle
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
 OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry
+OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last velocity for at most this long
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
 MAX_CLIMB_MPS = 1.5
@@ -241,7 +242,9 @@ class Guidance:
             return cmd_ne, None
         airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
         ages = np.zeros(len(active)) if age_s is None else np.nan_to_num(age_s, nan=10.0, posinf=10.0)
-        others = MovingBodies(pos_ned_m[airborne, :2], vel_ned_mps[airborne, :2],
+        vel_ne = vel_ned_mps[airborne, :2]
+        carried_s = np.minimum(ages[airborne], OTHER_EXTRAPOLATE_MAX_S)[:, None]
+        others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, vel_ne,
                               OTHER_RADIUS_M + OTHER_GROWTH_MPS * ages[airborne])  # fmt: skip
         result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
                                              others if airborne.any() else None)  # fmt: skip

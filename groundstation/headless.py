@@ -176,7 +176,15 @@ async def fly_mission(
                         print(progress_line(station.snapshot()), file=progress, flush=True)
                 await waiter
             result = station.mission_result()
-            summary = {**asdict(result), "interrupted": interrupted.is_set(), "loop": asdict(station.snapshot().loop),
+            fleet = None
+            if not result.ok and result.state != "idle" and not interrupted.is_set():  # left in a stated safe state
+                secure = asyncio.ensure_future(station.secure_fleet())
+                if await _unless_interrupted(interrupted, secure):
+                    fleet = secure.result()
+                else:
+                    fleet = "interrupted while securing the fleet: vehicles in the air hold"
+            summary = {**asdict(result), "interrupted": interrupted.is_set(), "fleet": fleet,
+                       "loop": asdict(station.snapshot().loop),
                        "log": None if log_path is None else str(log_path)}  # fmt: skip
     finally:
         loop.remove_signal_handler(signal.SIGINT)
@@ -278,6 +286,26 @@ def run_fly(
     return code
 
 
+async def recover(mission: Mission, command: str, *, err: TextIO, landed_timeout_s: float = 60.0) -> int:
+    """``groundstation land|hold|rtl``: connect to the mission's fleet (already flying, e.g. after a ``fly`` that
+    failed) and send ``command`` to every vehicle in the air that can hear; ``land`` waits until they are down.
+    Exit code 0 when every vehicle in the air took it, 1 when one could not (named on stderr)."""
+    async with Station(mission, on_event=_Printer(err)) as station:
+        await station.connect()
+        reason = station.check(command)
+        if reason is not None:
+            print(f"{command}: {reason}", file=err, flush=True)
+            return EXIT_OK if reason == "no vehicle in air" else EXIT_FAILED
+        try:
+            await getattr(station, command)()
+            if command == "land":
+                await station.wait_landed(landed_timeout_s)
+        except CommandRefused as exc:
+            print(f"{command} failed: {exc.reason}", file=err, flush=True)
+            return EXIT_FAILED
+    return EXIT_OK
+
+
 def _summary_text(s: dict[str, Any]) -> str:
     def fmt(x: float | None, unit: str) -> str:
         return "-" if x is None else f"{x:.2f} {unit}"
@@ -286,4 +314,5 @@ def _summary_text(s: dict[str, Any]) -> str:
     return (f"{head}\n  steps {s['steps_done']}/{s['steps_total']} in {s['duration_s']:.1f} s; "
             f"min separation {fmt(s['min_separation_m'], 'm')}; max formation error (settled) "
             f"{fmt(s['max_formation_error_m'], 'm')}; loop p99 lateness {s['loop']['lateness_p99_s'] * 1e3:.1f} ms, "
-            f"{s['loop']['overruns']} overruns" + (f"\n  flight log: {s['log']}" if s["log"] else ""))  # fmt: skip
+            f"{s['loop']['overruns']} overruns" + (f"\n  fleet: {s['fleet']}" if s.get("fleet") else "")
+            + (f"\n  flight log: {s['log']}" if s["log"] else ""))  # fmt: skip

@@ -37,7 +37,8 @@ def step_text(step: Any) -> str:
 
 
 class MissionRunner:
-    """State ``idle`` -> ``running`` <-> ``paused`` -> ``done`` | ``aborted`` | ``failed``."""
+    """State ``idle`` -> ``running`` <-> ``paused`` -> ``done`` | ``incomplete`` (every step done, but a vehicle
+    left the formation) | ``aborted`` | ``failed``."""
 
     def __init__(self, station: Station, mission: Mission) -> None:
         self._station = station
@@ -132,7 +133,11 @@ class MissionRunner:
                     await station.wait_reference_step(index, lambda: self.state)
                     self._in_reference = False
                 self._steps_done = index + 1
-            self._finish("done", "all steps done")
+            left = station.left_formation()
+            if left:  # never "done" with a vehicle that did not fly it
+                self._finish("incomplete", "all steps done, but " + "; ".join(left[k] for k in sorted(left)))
+            else:
+                self._finish("done", "all steps done")
         except GroundStationError as exc:
             self._finish("failed", str(exc))
             await station.mission_failed(str(exc))

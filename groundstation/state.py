@@ -93,7 +93,7 @@ class MissionResult:
     """How a mission run ended (``Station.wait_mission``)."""
 
     ok: bool  # every step done
-    state: str  # "done", "aborted", "failed"
+    state: str  # "done", "incomplete" (all steps, but a vehicle left the formation), "aborted", "failed"
     reason: str = ""  # why it ended ("all steps done", "vehicle 1 lost", ...)
     duration_s: float = 0.0
     steps_done: int = 0
@@ -122,6 +122,6 @@ class StationSnapshot:
     formation_settled: bool = False  # a mission runs, its formation settled after the last change, nothing avoided
     reference_speed_mps: float = 0.0  # speed of the formation centre's reference, m/s
     mission_step: str = ""  # human text of the current mission step, "" when no mission runs
-    mission_state: str = "idle"  # "idle", "running", "paused", "done", "aborted", "failed"
+    mission_state: str = "idle"  # "idle", "running", "paused", "done", "incomplete", "aborted", "failed"
     loop: LoopStatistics = field(default_factory=LoopStatistics)
     events: tuple[Event, ...] = ()  # the most recent events, oldest first

@@ -31,7 +31,7 @@ from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.convert import geodetic_origin
 from groundstation.mission.schema import Mission
 from groundstation.response_monitor import ResponseMonitor
-from groundstation.runner import RUNNING, MissionRunner
+from groundstation.runner import LANDED_TIMEOUT_S, RUNNING, MissionRunner
 from groundstation.snapshots import Scene, TickFrame, build_snapshot, max_finite
 from groundstation.state import (
     Event,
@@ -46,6 +46,7 @@ COMMANDS = (
     "connect", "arm", "takeoff", "formation_start", "formation_stop", "set_formation", "hold", "land", "rtl",
     "kill", "mission_run", "mission_pause", "mission_resume", "mission_abort",
 )  # fmt: skip
+STOP_COMMANDS = ("hold", "land", "rtl", "kill")  # go to every vehicle that can hear, the others are named
 EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
 WATCHDOG_MIN_S = 0.2
@@ -91,6 +92,8 @@ class Station:
         self._formation_active = False
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
+        self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
+        self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
         self._stall_pending: tuple[float, float] | None = None
         self._runner = MissionRunner(self, mission)
@@ -219,13 +222,15 @@ class Station:
         ids = self._targets(system_id)
         tel = {i: fresh[i] for i in ids}
         now = self._clock()
-        lost = [
-            i
-            for i in ids
-            if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)
-        ]
-        if lost and command != "kill":
-            return f"vehicle {lost[0]} lost"
+        if command in STOP_COMMANDS:  # to whoever can still hear (heartbeats), whatever its position telemetry
+            deaf = [i for i in ids if not tel[i].connected]
+            if deaf and (system_id is not None or len(deaf) == len(ids)):
+                return f"vehicle {deaf[0]} not heard (no heartbeat)"
+        else:
+            lost = [i for i in ids
+                    if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]  # fmt: skip
+            if lost:
+                return f"vehicle {lost[0]} lost"
         if command == "arm":
             todo = [i for i in ids if not tel[i].armed]
             return (
@@ -352,6 +357,7 @@ class Station:
     async def run_mission(self) -> None:
         """Run the mission's steps as an owned background task; progress in :meth:`snapshot`."""
         self._refuse_unless("mission_run", None)
+        self._left.clear()
         self._runner.start(self._spawn)
         self._emit("mission", f"mission {self.mission.name!r} started")
 
@@ -412,9 +418,10 @@ class Station:
             reason = exc.reason if isinstance(exc, CommandRefused) else str(exc)
             self._emit("refused", f"vehicle {sid}: {command} failed: {reason}", system_id=sid, level="error")
         if failures:
-            sid, exc = next(iter(sorted(failures.items())))
-            raise CommandRefused(exc.reason if isinstance(exc, CommandRefused) else str(exc),
-                                 system_id=sid, command=command)  # fmt: skip
+            reasons = {i: e.reason if isinstance(e, CommandRefused) else str(e) for i, e in sorted(failures.items())}
+            sid = next(iter(reasons))
+            text = reasons[sid] if len(reasons) == 1 else "; ".join(f"vehicle {i}: {r}" for i, r in reasons.items())
+            raise CommandRefused(text, system_id=sid, command=command)
         who = "all vehicles" if system_id is None else f"vehicle {system_id}"
         self._emit("command", f"{command}: {who} ok" + (f", {done}" if done else ""), system_id=system_id)
 
@@ -433,30 +440,41 @@ class Station:
                 )
         else:
             self._streaming.discard(system_id)
-        if system_id is None and command != "kill":  # "all": whoever is in the air (some may be down already)
-            action = self._if_in_air(action)
+        if system_id is None:  # "all": every vehicle that can hear (and for all but kill: is in the air)
+            action = self._if_reachable(action, in_air=command != "kill")
         await self._each(command, system_id, action, checked=True)
 
-    def _if_in_air(self, action: Callable[[int], Awaitable[None]]) -> Callable[[int], Awaitable[None]]:
+    def _if_reachable(self, action: Callable[[int], Awaitable[None]], *, in_air: bool) -> Callable[[int], Awaitable[None]]:
+        """``action`` on a vehicle that can hear (and is in the air, or may be); one that cannot is refused by
+        name (the others still get the command)."""
         async def run(system_id: int) -> None:
-            if self.link.telemetry(system_id).in_air:
-                await action(system_id)
+            tel = self.link.telemetry(system_id)
+            if in_air and not tel.in_air:
+                return
+            if not tel.connected:
+                raise CommandRefused("not heard (no heartbeat)", system_id=system_id)
+            await action(system_id)
 
         return run
 
     async def _hold_all(self, *, exclude: int | None = None, reason: str) -> None:
+        """Every vehicle in the air holds, except those on a safety action of their own (landing, returning)."""
         fresh = self.link.all_telemetry()
-        ids = [i for i in self._ids if i != exclude and fresh[i].in_air and fresh[i].flight_mode != "HOLD"]
+        own = [i for i in self._ids if fresh[i].in_air and self._failsafe.own_action(i, fresh[i])]
+        ids = [i for i in self._ids if i != exclude and i not in own and fresh[i].in_air
+               and fresh[i].flight_mode != "HOLD"]  # fmt: skip
         results = await self.link.for_all(self.link.hold, ids)
         bad = [i for i, e in results.items() if e is not None]
-        self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else ""),
-                   level="warning")  # fmt: skip
+        self._emit("failsafe", f"{reason}: all vehicles hold" + (f" (hold failed on {bad})" if bad else "")
+                   + (f"; {_plural_ids(own)} keep landing/returning" if own else ""), level="warning")  # fmt: skip
 
     async def _stop_streaming_into_hold(self, reason: str) -> None:
-        """Formation off; every vehicle that is in OFFBOARD goes to HOLD. Never leaves stale setpoints."""
+        """Formation off; every vehicle that is in OFFBOARD goes to HOLD (not one on its own safety action).
+        Never leaves stale setpoints."""
         streaming = self._formation_off(reason)
         fresh = self.link.all_telemetry()
-        ids = [i for i in self._ids if i in streaming or fresh[i].flight_mode == "OFFBOARD"]
+        ids = [i for i in self._ids if (i in streaming or fresh[i].flight_mode == "OFFBOARD")
+               and not self._failsafe.own_action(i, fresh[i])]  # fmt: skip
         if not ids:
             return
         results = await self.link.for_all(self.link.stop_offboard, ids)
@@ -488,11 +506,13 @@ class Station:
         if self._stall_pending is not None:
             self._report_stall(now)
         pos, vel = self._positions(), self._velocities()
-        actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active)
+        actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active,
+                                        self._cmd_speed_mps)  # fmt: skip
         out = None
+        self._cmd_speed_mps = np.zeros(len(self._ids))
         if self._formation_active:
             active = np.array([i in self._streaming for i in self._ids])
-            ages = np.array([t.link_age_s(now) if (t := self._telemetry.get(i)) else np.inf for i in self._ids])
+            ages = np.array([self._failsafe.age_s(self._telemetry.get(i), now) for i in self._ids])
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
             cmd = out.vel_ned_mps.copy()
             if out.safety is not None:
@@ -508,6 +528,7 @@ class Station:
                     cmd[:] = 0.0
                 elif action.kind != "note":
                     cmd[self._ids.index(action.system_id)] = 0.0
+            self._cmd_speed_mps = np.where(active, np.hypot(cmd[:, 0], cmd[:, 1]), 0.0)
             for k, sid in enumerate(self._ids):
                 if sid in self._streaming:
                     self.link.send_velocity_ned_nowait(
@@ -572,11 +593,14 @@ class Station:
         """Turn one failsafe decision into an Event and (owned, background) vehicle commands."""
         self._emit("failsafe", action.text, system_id=action.system_id, level=action.level)
         sid = action.system_id
-        if action.kind == "drop" and sid is not None:  # leaves the formation, the others go on
+        if sid is not None and action.kind != "note" and sid in self._streaming and self._runner.state in RUNNING:
+            self._left.setdefault(sid, action.text)
+        if action.kind == "left" and sid is not None:  # left by itself: it keeps what it does, the others go on
             self._streaming.discard(sid)
-        elif action.kind == "hold_vehicle" and sid is not None:
+        elif action.kind in ("drop", "hold_vehicle") and sid is not None:  # its uplink may still work: hold it
             self._streaming.discard(sid)
-            self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
+            if not self._failsafe.own_action(sid, self._telemetry.get(sid)):
+                self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
         elif action.kind == "land_vehicle" and sid is not None:
             self._streaming.discard(sid)
             self._spawn(self.link.land(sid), f"land vehicle {sid}")
@@ -707,6 +731,43 @@ class Station:
         if self._formation_active:
             await self._stop_streaming_into_hold("mission failed")
 
+    def left_formation(self) -> dict[int, str]:
+        """Vehicles that left the formation during the mission run (failsafe, PX4, pilot), and why."""
+        return dict(self._left)
+
+    async def wait_landed(self, timeout_s: float) -> None:
+        """Until every vehicle that can hear is on the ground (CommandRefused naming those that are not)."""
+        ids = [i for i, t in self.link.all_telemetry().items() if t.connected]
+        results = await self.link.for_all(lambda sid: self.link.wait_until(
+            lambda t: not t.in_air, sid, timeout_s, "landed"), ids)  # fmt: skip
+        bad = sorted(i for i, e in results.items() if e is not None)
+        if bad:
+            self._refuse("landed", None, f"{_plural_ids(bad)} not on the ground within {timeout_s:g} s")
+        self._emit("command", "landed: every vehicle that can hear is on the ground")
+
+    async def secure_fleet(self) -> str:
+        """After a mission that did not finish: every vehicle in the air holds (not one landing or returning on
+        its own), then after ``limits.land_after_failure_s`` (null: never) all land, waited for. Returns the
+        fleet's final state in words."""
+        air = [i for i, t in self.link.all_telemetry().items() if t.in_air]
+        if not air:
+            return "every vehicle on the ground"
+        if self._formation_active:
+            await self._stop_streaming_into_hold("mission ended")
+        await self._hold_all(reason="mission ended early")
+        after_s = self.mission.limits.land_after_failure_s
+        if after_s is None:
+            return f"{_plural_ids(air)} holding in the air (limits.land_after_failure_s: null)"
+        self._emit("failsafe", f"{_plural_ids(air)} in the air: landing in {after_s:g} s "
+                               "(limits.land_after_failure_s)", level="warning")  # fmt: skip
+        await asyncio.sleep(after_s)
+        try:
+            await self.land()
+            await self.wait_landed(LANDED_TIMEOUT_S)
+        except CommandRefused as exc:
+            return f"landing failed: {exc.reason}"
+        return f"{_plural_ids(air)} landed after the failure"
+
     def mission_result(self) -> MissionResult:
         return replace(self._runner.result(), min_separation_m=self._failsafe.min_separation_seen_m,
                        max_formation_error_m=self._max_formation_error_m)  # fmt: skip
@@ -734,6 +795,11 @@ async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id:
         except CommandRefused as exc:
             if "TIMEOUT" not in exc.reason or attempt == NO_ANSWER_RETRIES:
                 raise
+
+
+def _plural_ids(ids: Iterable[int]) -> str:
+    ids = sorted(ids)
+    return f"vehicle{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))}"
 
 
 def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | None:

@@ -19,6 +19,13 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
 
 NO_HEALTH_REPORT = "no health report yet"  # health_detail before the first report (sent on each HEARTBEAT)
+# Values that change less than this count as unchanged (frozen telemetry). A hovering PX4 never holds still: over
+# the 73 s of hover in ../shared/px4-sitl/steps.csv (AUTO_LOITER before offboard and every zero-velocity segment)
+# its EKF position moved at least 0.058 m (p1 0.079 m) and its velocity at least 0.049 m/s in every 1 s window,
+# and always more than 0.01 m within 0.27 s. GLOBAL_POSITION_INT resolves ~0.011 m and 0.01 m/s.
+UNCHANGED_POSITION_M = 0.01
+UNCHANGED_VELOCITY_MPS = 0.01
+METRES_PER_DEG_LAT = 111_320.0
 
 
 @dataclass(frozen=True)
@@ -42,10 +49,17 @@ class VehicleTelemetry:
     gps_satellites: int
     home: tuple[float, float, float] | None  # (latitude_deg, longitude_deg, absolute altitude_m AMSL)
     last_status_text: str
+    # clock() of the first of the latest run of positions (with velocities) that all stayed within
+    # UNCHANGED_POSITION_M / UNCHANGED_VELOCITY_MPS of each other (inf: none yet)
+    unchanged_since_s: float = math.inf
 
     def link_age_s(self, now_s: float) -> float:
         """Seconds since the last position arrived (inf before the first one)."""
         return now_s - self.position_time_s
+
+    def unchanged_s(self, now_s: float) -> float:
+        """Seconds the reported position and velocity have stayed the same (0 while they change)."""
+        return max(0.0, now_s - self.unchanged_since_s)
 
 
 class VehicleCache:
@@ -73,6 +87,8 @@ class VehicleCache:
         self.gps_satellites = 0
         self.home: tuple[float, float, float] | None = None
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
+        self.unchanged_since_s = math.inf
+        self._unchanged_ref: tuple[tuple[float, float, float], np.ndarray | None] | None = None
         self.changed = asyncio.Event()  # set on every stored item; waiters clear it
 
     def set_origin(self, origin: GeodeticOrigin) -> None:
@@ -98,6 +114,7 @@ class VehicleCache:
             gps_satellites=self.gps_satellites,
             home=self.home,
             last_status_text=self.status_texts[-1][2] if self.status_texts else "",
+            unchanged_since_s=self.unchanged_since_s,
         )
 
     async def wait_for(self, test: Callable[[], bool], timeout_s: float) -> bool:
@@ -146,6 +163,24 @@ class VehicleCache:
         self.geodetic = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
         self._pos_ned_m = None
         self.position_time_s = self._clock()
+        self._track_change()
+
+    def _track_change(self) -> None:
+        """Restart the unchanged run when position or velocity moved beyond the hover-noise floor."""
+        assert self.geodetic is not None
+        ref = self._unchanged_ref
+        if ref is not None:
+            (lat0, lon0, alt0), vel0 = ref
+            lat, lon, alt = self.geodetic
+            moved_m = max(abs(lat - lat0) * METRES_PER_DEG_LAT,
+                          abs(lon - lon0) * METRES_PER_DEG_LAT * math.cos(math.radians(lat)), abs(alt - alt0))  # fmt: skip
+            vel = self.vel_ned_mps
+            same_vel = (vel is None) == (vel0 is None) and (
+                vel is None or float(np.abs(vel - vel0).max()) <= UNCHANGED_VELOCITY_MPS)  # fmt: skip
+            if moved_m <= UNCHANGED_POSITION_M and same_vel:
+                return
+        self._unchanged_ref = (self.geodetic, self.vel_ned_mps)
+        self.unchanged_since_s = self.position_time_s
 
     def store_velocity(self, item: Any) -> None:
         vel = np.array([item.north_m_s, item.east_m_s, item.down_m_s], dtype=float)

@@ -165,7 +165,8 @@ class Limits(StrictModel):
     max_altitude_m: float = Field(50.0, gt=0)
     """Highest formation altitude above the origin, metres."""
     stale_after_s: float = Field(1.0, gt=0)
-    """Telemetry older than this marks a vehicle stale, seconds."""
+    """Telemetry older than this marks a vehicle stale, seconds; telemetry frozen this long in the air (position
+    and velocity unchanged beyond PX4's hover noise while it keeps arriving) marks it lost."""
     lost_after_s: float = Field(3.0, gt=0)
     """Telemetry older than this marks a vehicle lost, seconds."""
     low_battery_pct: float = Field(20.0, ge=0, le=100)
@@ -176,6 +177,9 @@ class Limits(StrictModel):
     """A goto or a formation change starts only once every vehicle is this close to its slot, metres."""
     settle_timeout_s: float = Field(20.0, gt=0, le=600)
     """Longest wait for the formation to settle before a step starts anyway (with an event), seconds."""
+    land_after_failure_s: float | None = Field(60.0, ge=0, le=3600)
+    """After a mission that failed or was aborted, ``fly`` holds every vehicle in the air, then lands them after
+    this many seconds (null: they hold until an operator acts, e.g. ``groundstation land MISSION``), seconds."""
 
 
 class ObstacleSpec(StrictModel):

@@ -57,6 +57,7 @@ class Flight:
     faults: list[FaultSpec] = field(default_factory=list)
     log_path: Path | None = None
     truth_log: Path | None = None  # the emulator's own truth log (JSON lines, 100 Hz), read by ``truth_log_rows``
+    seed: int | None = None  # the emulator's (estimate errors, packet loss, jitter); None: a fresh one
     samples: list[Sample] = field(default_factory=list)
 
     async def __aenter__(self) -> Self:
@@ -76,6 +77,7 @@ class Flight:
                 faults=list(self.faults),
                 truth_log=str(self.truth_log) if self.truth_log else None,
                 truth_log_hz=100.0,
+                seed=self.seed,
             )
         )
         self.mission = with_gcs_ports(self.mission, gcs)
@@ -88,15 +90,23 @@ class Flight:
             self.swarm.stop()
             raise
         self._recorder = asyncio.create_task(self._record())
+        self._closed = False
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        self._recorder.cancel()
-        await asyncio.gather(self._recorder, return_exceptions=True)
         try:
-            await self.station.__aexit__(*exc)
+            await self.close_station(*exc)
         finally:
             self.swarm.stop()
+
+    async def close_station(self, *exc: object) -> None:
+        """Stop recording and close the station (the swarm flies on, e.g. for another ground station)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._recorder.cancel()
+        await asyncio.gather(self._recorder, return_exceptions=True)
+        await self.station.__aexit__(*(exc or (None, None, None)))
 
     async def _record(self) -> None:
         while True:

@@ -17,12 +17,13 @@ IDS = [1, 2, 3, 4]
 LEADERS = {1, 2, 3}
 
 
-def tel(sid: int, *, at_s: float, connected: bool = True, battery: float = 90.0, in_air: bool = True):
+def tel(sid: int, *, at_s: float, connected: bool = True, battery: float = 90.0, in_air: bool = True,
+        mode: str = "OFFBOARD", unchanged_since_s: float = np.inf, vel=(0.0, 0.0, 0.0)):  # fmt: skip
     return VehicleTelemetry(
-        system_id=sid, connected=connected, pos_ned_m=np.zeros(3), vel_ned_mps=np.zeros(3), yaw_deg=0.0,
-        position_time_s=at_s, armed=True, flight_mode="OFFBOARD", landed_state="IN_AIR", in_air=in_air,
+        system_id=sid, connected=connected, pos_ned_m=np.zeros(3), vel_ned_mps=np.array(vel), yaw_deg=0.0,
+        position_time_s=at_s, armed=True, flight_mode=mode, landed_state="IN_AIR", in_air=in_air,
         health_ok=True, health_detail="", battery_pct=battery, gps_fix="FIX_3D", gps_satellites=10, home=None,
-        last_status_text="",
+        last_status_text="", unchanged_since_s=unchanged_since_s,
     )  # fmt: skip
 
 
@@ -89,3 +90,58 @@ def test_a_leader_heading_for_the_fence_holds_everyone_before_it(monitor) -> Non
     actions = monitor.restrict(fast, pos, slow, set(IDS))
     assert [a.kind for a in actions] == ["hold_all", "hold_all"]  # vehicles 1 and 2, the front leaders
     assert "geofence" in actions[0].text
+
+
+def test_frozen_telemetry_of_a_moving_follower_drops_it_as_lost(monitor) -> None:
+    """Positions keep arriving (fresh timestamps) but stopped changing while they say it flies at 2 m/s."""
+    tick(monitor, 10.0)
+    frozen = {i: tel(i, at_s=11.45, unchanged_since_s=10.2 if i == 4 else np.inf,
+                     vel=(2.0, 0.0, 0.0) if i == 4 else (0.0, 0.0, 0.0)) for i in IDS}  # fmt: skip
+    (drop,) = monitor.update(11.5, frozen, SQUARE, set(IDS), True)
+    assert drop.kind == "drop" and drop.system_id == 4 and "frozen for 1.3 s" in drop.text
+    assert monitor.status(4) is LinkStatus.LOST
+    assert monitor.age_s(frozen[4], 11.5) == pytest.approx(1.3)  # the safety layer sees it 1.3 s old
+
+
+def test_unchanged_values_of_a_noise_free_hover_are_frozen_only_when_commanded_to_move(monitor) -> None:
+    still = tel(4, at_s=19.95, unchanged_since_s=10.0)  # reports zero velocity, exactly, for 10 s
+    assert monitor.classify(still, 20.0) is LinkStatus.OK
+    assert monitor.classify(still, 20.0, commanded_mps=1.0) is LinkStatus.LOST
+    assert monitor.classify(tel(4, at_s=19.95, unchanged_since_s=10.0, in_air=False), 20.0, 1.0) is LinkStatus.OK
+
+
+def test_a_vehicle_leaving_offboard_by_itself_is_out_of_the_formation(monitor) -> None:
+    """Follower: it keeps what PX4 does (no command), the others go on. Leader: the others hold."""
+    telemetry = {i: tel(i, at_s=9.95) for i in IDS}
+    assert monitor.update(10.0, telemetry, SQUARE, set(IDS), True) == []
+    telemetry[4] = tel(4, at_s=10.05, mode="HOLD")
+    (left,) = monitor.update(10.1, telemetry, SQUARE, set(IDS), True)
+    assert left.kind == "left" and left.system_id == 4
+    assert "PX4's failsafe" in left.text and "switched it to HOLD" in left.text
+    telemetry[2] = tel(2, at_s=10.15, mode="POSCTL")
+    (held,) = monitor.update(10.2, telemetry, SQUARE, {1, 2, 3}, True)
+    assert held.kind == "hold_all" and "a pilot took it" in held.text and held.system_id == 2
+
+
+def test_a_vehicle_not_yet_in_offboard_has_not_left_it(monitor) -> None:
+    telemetry = {i: tel(i, at_s=9.95, mode="HOLD") for i in IDS}  # the formation is starting
+    assert monitor.update(10.0, telemetry, SQUARE, set(IDS), True) == []
+
+
+def test_a_flying_vehicle_too_close_to_a_held_one_stops_the_flying_one(monitor) -> None:
+    """Vehicle 3 is out of the formation (held): the pair is still checked, and its member in the formation stops."""
+    close = SQUARE.copy()
+    close[3] = [-5.0, 1.0, -5.0]  # follower 4, 1 m from vehicle 3
+    telemetry = {i: tel(i, at_s=9.95) for i in IDS}
+    (stop,) = monitor.update(10.0, telemetry, close, {1, 2, 4}, True)
+    assert stop.kind == "hold_vehicle" and stop.system_id == 4 and "vehicle 3 is out of the formation" in stop.text
+    assert "1.00 m apart" in stop.text
+
+
+def test_no_hold_overrides_a_vehicle_landing_or_returning_on_its_own(monitor) -> None:
+    telemetry = {i: tel(i, at_s=9.95, battery=15.0 if i == 1 else 80.0) for i in IDS}
+    kinds = [a.kind for a in monitor.update(10.0, telemetry, SQUARE, set(IDS), True)]
+    assert kinds == ["land_vehicle", "hold_all"]  # the leader lands, the others hold ...
+    assert monitor.own_action(1, telemetry[1])  # ... and that hold leaves vehicle 1 landing
+    assert monitor.own_action(2, tel(2, at_s=9.95, mode="RETURN_TO_LAUNCH"))
+    assert not monitor.own_action(2, telemetry[2])
