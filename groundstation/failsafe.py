@@ -93,9 +93,10 @@ class FailsafeMonitor:
         land): no hold may override it."""
         return system_id in self._landing or (telemetry is not None and telemetry.flight_mode in SAFETY_MODES)
 
-    def frozen_s(self, telemetry: VehicleTelemetry, now_s: float, commanded_mps: float = 0.0) -> float:
-        """How long the telemetry of a vehicle in the air has been frozen (0: it is not)."""
-        unchanged = telemetry.unchanged_s(now_s)
+    def frozen_s(self, telemetry: VehicleTelemetry, commanded_mps: float = 0.0) -> float:
+        """How long the telemetry of a vehicle in the air has been frozen (0: it is not): positions arriving
+        with position and velocity unchanged, while they say it moves or the station commands it to."""
+        unchanged = telemetry.unchanged_s()
         if not telemetry.in_air or unchanged <= 0.0:
             return 0.0
         vel = telemetry.vel_ned_mps
@@ -106,12 +107,12 @@ class FailsafeMonitor:
         """Age of what the station knows of a vehicle: since its last position, or since its telemetry froze."""
         if telemetry is None:
             return np.inf
-        return max(telemetry.link_age_s(now_s), self.frozen_s(telemetry, now_s, commanded_mps))
+        return max(telemetry.link_age_s(now_s), self.frozen_s(telemetry, commanded_mps))
 
     def classify(self, telemetry: VehicleTelemetry | None, now_s: float, commanded_mps: float = 0.0) -> LinkStatus:
         if telemetry is None or not np.isfinite(telemetry.position_time_s):
             return LinkStatus.NOT_CONNECTED
-        if self.frozen_s(telemetry, now_s, commanded_mps) > self._limits.stale_after_s:
+        if self.frozen_s(telemetry, commanded_mps) > self._limits.stale_after_s:
             return LinkStatus.LOST
         age = telemetry.link_age_s(now_s)
         if age > self._limits.lost_after_s:
@@ -211,7 +212,7 @@ class FailsafeMonitor:
         if new == old or new == LinkStatus.NOT_CONNECTED:
             return
         age = np.inf if tel is None else tel.link_age_s(now_s)
-        frozen = 0.0 if tel is None else self.frozen_s(tel, now_s, commanded_mps)
+        frozen = 0.0 if tel is None else self.frozen_s(tel, commanded_mps)
         if new == LinkStatus.OK:
             if sid in self._dropped:
                 self._dropped.discard(sid)

@@ -30,7 +30,11 @@ from groundstation.mission.schema import FormationStep, HoldStep, Mission
 from groundstation.state import Obstacle
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
-OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry
+OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry, until it must have stopped:
+# a vehicle out of the formation has been sent a zero setpoint and HOLD, and without a link PX4 holds by itself
+# after COM_OF_LOSS_T (1 s); then it brakes (its last speed / the vehicle's acceleration), plus this margin
+OTHER_STOPPED_AFTER_S = 1.0
+OTHER_STOP_MARGIN_S = 0.5
 OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last velocity for at most this long
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
@@ -243,9 +247,13 @@ class Guidance:
         airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
         ages = np.zeros(len(active)) if age_s is None else np.nan_to_num(age_s, nan=10.0, posinf=10.0)
         vel_ne = vel_ned_mps[airborne, :2]
-        carried_s = np.minimum(ages[airborne], OTHER_EXTRAPOLATE_MAX_S)[:, None]
-        others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, vel_ne,
-                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * ages[airborne])  # fmt: skip
+        age = ages[airborne]
+        carried_s = np.minimum(age, OTHER_EXTRAPOLATE_MAX_S)[:, None]
+        stopped_s = (OTHER_STOPPED_AFTER_S + OTHER_STOP_MARGIN_S
+                     + np.linalg.norm(np.nan_to_num(vel_ne), axis=1) / self.vehicle_model.max_accel_mps2)  # fmt: skip
+        moving = np.where((age > OTHER_STOPPED_AFTER_S)[:, None], 0.0, vel_ne)  # then held: its radius grows
+        others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, moving,
+                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s))  # fmt: skip
         result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
                                              others if airborne.any() else None)  # fmt: skip
         out = cmd_ne.copy()

@@ -57,9 +57,10 @@ class VehicleTelemetry:
         """Seconds since the last position arrived (inf before the first one)."""
         return now_s - self.position_time_s
 
-    def unchanged_s(self, now_s: float) -> float:
-        """Seconds the reported position and velocity have stayed the same (0 while they change)."""
-        return max(0.0, now_s - self.unchanged_since_s)
+    def unchanged_s(self) -> float:
+        """Seconds over which positions kept arriving with position and velocity unchanged (0 while they change;
+        a link that stopped delivering does not count: that is its age)."""
+        return max(0.0, self.position_time_s - self.unchanged_since_s)
 
 
 class VehicleCache:
@@ -200,6 +201,8 @@ class VehicleCache:
         self.landed_state = item.name
 
     def store_in_air(self, item: bool) -> None:
+        if bool(item) != self.in_air:  # an unchanged run counts in the air only (on the ground values rest)
+            self._unchanged_ref, self.unchanged_since_s = None, math.inf
         self.in_air = bool(item)
 
     def store_health(self, item: Any) -> None:

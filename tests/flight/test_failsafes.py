@@ -37,7 +37,7 @@ async def test_a_follower_dropped_on_a_stale_link_stays_an_obstacle_to_the_other
     """Case 1: follower 4's link goes down while the line waits; the line then slides through where 4 hovers
     (PX4's offboard-loss hold). 4 is still an obstacle: nobody comes closer than the minimum, and the mission is
     not reported done."""
-    m = survey(*slide_east())
+    m = survey(*slide_east(), settle_timeout_s=3.0)  # the line cannot close up around 4: do not wait 20 s
     async with Flight(m, seed=seed) as flight:
         await flight.station.run_mission()
         await flight.wait_step("hold")

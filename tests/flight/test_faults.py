@@ -61,14 +61,14 @@ async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_retur
     async with Flight(survey) as flight:
         await drop_link_on_the_way(flight, 4)
         dropped_at = np.array(flight.truth()[3].pos_ned_m[:2])
-        assert "dropped from the formation, the others go on" in await wait_event(flight, "vehicle 4 stale")
+        assert "dropped from the formation and held, the others go on" in await wait_event(flight, "vehicle 4 stale")
         truth = await flight.wait_truth(lambda tr: tr[3].mode == HOLD, "vehicle 4 in hold (offboard loss)")
         assert all(t.mode == "OFFBOARD" and speed(t) > 1.0 for t in truth[:3]), truth  # the others go on
         flight.swarm.inject(4, "link_up")
         await wait_event(flight, "vehicle 4 link back: commanded to hold")
         result = await flight.station.wait_mission()
         end = flight.truth()
-    assert result.ok, result
+    assert result.state == "incomplete" and "vehicle 4 stale" in result.reason, result  # 4 did not fly it all
     assert all(
         t.pos_ned_m[0] < 3.0 and t.pos_ned_m[1] > 3.0 for t in end[:3]
     )  # the three flew the whole survey
@@ -183,6 +183,6 @@ async def test_a_follower_on_low_battery_lands_while_the_others_finish() -> None
         assert all(t.mode == "OFFBOARD" for t in flight.truth()[:3])
         result = await flight.station.wait_mission()
         end = flight.truth()
-    assert result.ok, result
+    assert result.state == "incomplete" and "vehicle 4 battery" in result.reason, result
     assert all(t.landed and not t.armed for t in end), end
     assert end[3].pos_ned_m[1] < -5.0 < min(t.pos_ned_m[1] for t in end[:3])  # 4 came down on the first lane

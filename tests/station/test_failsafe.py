@@ -95,12 +95,20 @@ def test_a_leader_heading_for_the_fence_holds_everyone_before_it(monitor) -> Non
 def test_frozen_telemetry_of_a_moving_follower_drops_it_as_lost(monitor) -> None:
     """Positions keep arriving (fresh timestamps) but stopped changing while they say it flies at 2 m/s."""
     tick(monitor, 10.0)
-    frozen = {i: tel(i, at_s=11.45, unchanged_since_s=10.2 if i == 4 else np.inf,
+    frozen = {i: tel(i, at_s=11.5, unchanged_since_s=10.2 if i == 4 else np.inf,
                      vel=(2.0, 0.0, 0.0) if i == 4 else (0.0, 0.0, 0.0)) for i in IDS}  # fmt: skip
-    (drop,) = monitor.update(11.5, frozen, SQUARE, set(IDS), True)
+    (drop,) = monitor.update(11.55, frozen, SQUARE, set(IDS), True)
     assert drop.kind == "drop" and drop.system_id == 4 and "frozen for 1.3 s" in drop.text
     assert monitor.status(4) is LinkStatus.LOST
-    assert monitor.age_s(frozen[4], 11.5) == pytest.approx(1.3)  # the safety layer sees it 1.3 s old
+    assert monitor.age_s(frozen[4], 11.55) == pytest.approx(1.3)  # the safety layer sees it 1.3 s old
+
+
+def test_a_link_that_stops_delivering_is_stale_not_frozen(monitor) -> None:
+    tick(monitor, 10.0)
+    silent = {i: tel(i, at_s=11.45) for i in IDS}
+    silent[4] = tel(4, at_s=10.0, unchanged_since_s=9.0, vel=(2.0, 0.0, 0.0))  # unchanged, then nothing at all
+    actions = monitor.update(11.5, silent, SQUARE, set(IDS), True)
+    assert [a.system_id for a in actions] == [4] and "stale: telemetry 1.5 s old" in actions[0].text
 
 
 def test_unchanged_values_of_a_noise_free_hover_are_frozen_only_when_commanded_to_move(monitor) -> None:
