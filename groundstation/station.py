@@ -53,6 +53,12 @@ WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
 NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
+DELAY_PROBES = 3  # at most this many timed parameter reads per link before a formation flight; the median counts
+DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its answer is late for)
+# A link's one-way delay (half the median round trip) may exceed the mission's vehicle.latency_s (which the
+# control law and the safety filter's prediction are designed for) by this much; beyond it formation flight is
+# refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms ~0.3 s.
+DELAY_ALLOWANCE_S = 0.15
 
 
 class Station:
@@ -92,6 +98,7 @@ class Station:
         self._formation_active = False
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
+        self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
         self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
         self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
@@ -299,6 +306,7 @@ class Station:
         await self._start_formation(mission=False)
 
     async def _start_formation(self, *, mission: bool) -> None:
+        await self._check_link_delays()
         self._guidance.begin(self._positions(), self._velocities(), mission=mission)
         self._failsafe.reset()
         self._streaming = set(self._ids)
@@ -313,6 +321,39 @@ class Station:
             if isinstance(exc, TimeoutError):
                 self._refuse("formation_start", None, "MAVSDK accepted no setpoint within 2 s")
             raise
+
+    async def _check_link_delays(self) -> None:
+        """Measure every link's delay; refuse formation flight on a link slower than the mission's model allows
+        (its safety prediction would be late). A link that answers no probe is left to the link failsafes."""
+
+        allowed = self.mission.vehicle.latency_s + DELAY_ALLOWANCE_S
+
+        async def median_s(sid: int) -> float:
+            """One probe; a slow answer (a resend after a lost packet?) is probed again, DELAY_PROBE_GAP_S apart
+            (so that no late answer to an earlier probe ends a later one), up to DELAY_PROBES in all."""
+            trips: list[float] = []
+            for k in range(DELAY_PROBES):
+                if k:
+                    await asyncio.sleep(DELAY_PROBE_GAP_S)
+                with contextlib.suppress(CommandRefused):
+                    trips.append(await self.link.round_trip_s(sid))
+                if trips and 0.5 * float(np.median(trips)) <= allowed:
+                    break
+            return float(np.median(trips)) if trips else float("nan")
+
+        trips = await asyncio.gather(*(median_s(i) for i in self._ids))
+        delays = {i: 0.5 * r for i, r in zip(self._ids, trips, strict=True) if np.isfinite(r)}
+        self.link_delay_s = dict(delays)
+        slow = {i: d for i, d in sorted(delays.items()) if d > allowed}
+        if slow:
+            sid, delay = next(iter(slow.items()))
+            self._refuse("formation_start", None, (
+                f"vehicle {sid}'s link delay is {delay:.2f} s one way (half the median round trip of "
+                f"parameter reads), more than vehicle.latency_s {self.mission.vehicle.latency_s:g} s "
+                f"+ {DELAY_ALLOWANCE_S:g} s the safety prediction allows: formation flight refused (fix the link, or "
+                f"set vehicle.latency_s to the measured delay)"))  # fmt: skip
+        shown = ", ".join(f"{i}: {d * 1e3:.0f} ms" for i, d in sorted(delays.items()))
+        self._emit("link", f"link delays (one way) {shown}", level="info")
 
     async def _wait_streaming(self) -> None:
         """Until MAVSDK has accepted a formation setpoint for every vehicle, then PRIME_S more of streaming:

@@ -364,6 +364,14 @@ class FleetLink:
         await self._command(vehicle, "return to launch", plugins.action.return_to_launch)
         await self._confirm_mode(vehicle, "return to launch", ("RETURN_TO_LAUNCH", "LAND"))
 
+    async def round_trip_s(self, system_id: int) -> float:
+        """One parameter read (PARAM_REQUEST_READ -> PARAM_VALUE) timed: the link's round trip, seconds
+        (MAVSDK's own resends included when a packet was lost)."""
+        vehicle, plugins = self._bound(system_id)
+        started_s = self._clock()
+        await self._command(vehicle, "round trip", plugins.action.get_takeoff_altitude)
+        return self._clock() - started_s
+
     async def start_offboard(self, system_id: int) -> None:
         """Switch to OFFBOARD (a ``send_velocity_ned_nowait`` setpoint must come first); confirmed."""
         vehicle, plugins = self._bound(system_id)

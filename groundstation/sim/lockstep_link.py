@@ -508,6 +508,16 @@ class LockstepLink:
                                      command="takeoff")  # fmt: skip
             await asyncio.sleep(PARAM_RETRY_PAUSE_S)
 
+    async def round_trip_s(self, system_id: int) -> float:
+        """FleetLink's timed parameter read: the link's round trip, seconds."""
+        v = self._bound(system_id)
+        started_s = self._clock()
+        try:
+            await self._param(v, "MIS_TAKEOFF_ALT", None)
+        except MavlinkError as exc:
+            raise CommandRefused(exc.result, system_id=system_id, command="round trip") from exc
+        return self._clock() - started_s
+
     async def hold(self, system_id: int) -> None:
         v = self._bound(system_id)
         await self._command(v, "hold", lambda: self._set_mode(v, 4, 3, "hold()", _ACTION_RESULT))

@@ -11,6 +11,7 @@ import pytest
 
 from groundstation.headless import recover
 from groundstation.mission.schema import Mission
+from sim_stub import FaultSpec
 from tests.flight.harness import Flight, mission
 from tests.flight.test_faults import HOLD, wait_event
 
@@ -114,4 +115,20 @@ async def test_a_leader_landing_on_low_battery_keeps_landing_while_the_others_ho
     assert not result.ok and "leader 3" in result.reason, result
     assert set(landing) == {LAND}, landing  # never held
     assert not any(t.landed for k, t in enumerate(truth) if k != 2)
+    assert "landed after the failure" in fleet and all(t.landed for t in end), (fleet, end)
+
+
+async def test_a_link_too_slow_for_the_safety_prediction_refuses_formation_flight_and_the_fleet_lands() -> None:
+    """Case 4: 300 ms latency with 100 ms jitter on every link. The station measures each link's delay before the
+    formation flies, refuses (naming the vehicle, the delay and the mission's model), and the fleet is secured."""
+    m = survey(NORTH, land_after_failure_s=0.0)
+    slow = FaultSpec(0, "latency", {"latency_ms": 300, "jitter_ms": 100})
+    async with Flight(m, faults=[slow], seed=4) as flight:
+        await flight.station.run_mission()
+        result = await flight.station.wait_mission()
+        fleet = await flight.station.secure_fleet()
+        end = flight.truth()
+    assert result.state == "failed" and "link delay is" in result.reason and "formation flight refused" in result.reason
+    assert all(d > 0.2 for d in flight.station.link_delay_s.values()), flight.station.link_delay_s
+    assert flight.min_pair_distance_m() >= m.limits.min_separation_m
     assert "landed after the failure" in fleet and all(t.landed for t in end), (fleet, end)

@@ -127,9 +127,10 @@ def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_returns() -
               LockstepFault(4, "link_up", step="goto", after_s=6.0)]  # fmt: skip
     result = run_lockstep(survey, seed=1, faults=faults)
     texts = failsafes(result)
-    assert any("vehicle 4 stale" in t and "dropped from the formation, the others go on" in t for t in texts), texts
+    assert any("vehicle 4 stale" in t and "dropped from the formation and held, the others go on" in t
+               for t in texts), texts  # fmt: skip
     assert any("vehicle 4 link back: commanded to hold" in t for t in texts), texts
-    assert result.ok, result.mission
+    assert result.mission.state == "incomplete" and "vehicle 4 stale" in result.mission.reason, result.mission
     end = result.final_truth
     assert all(t.pos_ned_m[0] < 3.0 and t.pos_ned_m[1] > 3.0 for t in end[:3])  # the three flew the whole survey
     assert result.landed_disarmed
