@@ -132,3 +132,19 @@ async def test_a_link_too_slow_for_the_safety_prediction_refuses_formation_fligh
     assert all(d > 0.2 for d in flight.station.link_delay_s.values()), flight.station.link_delay_s
     assert flight.min_pair_distance_m() >= m.limits.min_separation_m
     assert "landed after the failure" in fleet and all(t.landed for t in end), (fleet, end)
+
+
+async def test_a_follower_that_lands_itself_on_gps_loss_does_not_strand_the_others() -> None:
+    """Case 6: follower 4 loses GPS in the goto and PX4 lands it; the station names PX4's failsafe, the others
+    finish and land (the final land goes to every vehicle that can hear), and the result is not "done"."""
+    m = survey(NORTH)
+    async with Flight(m) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await asyncio.sleep(0.5)
+        flight.swarm.inject(4, "gps_loss")
+        result = await flight.station.wait_mission()
+        end = flight.truth()
+    assert result.state == "incomplete" and "vehicle 4" in result.reason, result
+    assert all(t.landed and not t.armed for t in end), end
+    assert flight.min_pair_distance_m() >= m.limits.min_separation_m
