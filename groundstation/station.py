@@ -325,7 +325,6 @@ class Station:
     async def _check_link_delays(self) -> None:
         """Measure every link's delay; refuse formation flight on a link slower than the mission's model allows
         (its safety prediction would be late). A link that answers no probe is left to the link failsafes."""
-
         allowed = self.mission.vehicle.latency_s + DELAY_ALLOWANCE_S
 
         async def median_s(sid: int) -> float:
@@ -480,6 +479,9 @@ class Station:
                     exclude=system_id, reason=f"leader {system_id} left the formation ({command})"
                 )
         else:
+            if system_id in self._streaming and self._runner.state in RUNNING:
+                self._left.setdefault(system_id, f"vehicle {system_id} taken out of the formation by the operator "
+                                                 f"({command})")  # fmt: skip
             self._streaming.discard(system_id)
         if system_id is None:  # "all": every vehicle that can hear (and for all but kill: is in the air)
             action = self._if_reachable(action, in_air=command != "kill")
@@ -550,10 +552,11 @@ class Station:
         actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active,
                                         self._cmd_speed_mps)  # fmt: skip
         out = None
-        self._cmd_speed_mps = np.zeros(len(self._ids))
+        commanded, self._cmd_speed_mps = self._cmd_speed_mps, np.zeros(len(self._ids))
         if self._formation_active:
             active = np.array([i in self._streaming for i in self._ids])
-            ages = np.array([self._failsafe.age_s(self._telemetry.get(i), now) for i in self._ids])
+            ages = np.array([self._failsafe.age_s(self._telemetry.get(i), now, float(commanded[k]))
+                             for k, i in enumerate(self._ids)])  # fmt: skip
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
             cmd = out.vel_ned_mps.copy()
             if out.safety is not None:
