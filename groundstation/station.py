@@ -53,11 +53,13 @@ WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
 NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
-DELAY_PROBES = 3  # at most this many timed parameter reads per link before a formation flight; the median counts
+DELAY_PROBES = 6  # at most this many timed parameter reads per link before a formation flight; the fastest counts
 DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its answer is late for)
-# A link's one-way delay (half the median round trip) may exceed the mission's vehicle.latency_s (which the
+# (a probe whose packet was lost comes back only with MAVSDK's resend, 0.5 s later: at 20 % loss each way all 6
+# of a link's probes are lost with p = 0.36^6 = 0.2 %, at 40 % with 7 %: then formation flight is refused)
+# A link's one-way delay (half its fastest round trip) may exceed the mission's vehicle.latency_s (which the
 # control law and the safety filter's prediction are designed for) by this much; beyond it formation flight is
-# refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms ~0.3 s.
+# refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms with 100 ms jitter >= 0.2 s.
 DELAY_ALLOWANCE_S = 0.15
 
 
@@ -327,28 +329,28 @@ class Station:
         (its safety prediction would be late). A link that answers no probe is left to the link failsafes."""
         allowed = self.mission.vehicle.latency_s + DELAY_ALLOWANCE_S
 
-        async def median_s(sid: int) -> float:
-            """One probe; a slow answer (a resend after a lost packet?) is probed again, DELAY_PROBE_GAP_S apart
-            (so that no late answer to an earlier probe ends a later one), up to DELAY_PROBES in all."""
-            trips: list[float] = []
+        async def fastest_s(sid: int) -> float:
+            """The fastest of up to DELAY_PROBES round trips, DELAY_PROBE_GAP_S apart (so that no late answer to
+            an earlier probe ends a later one); loss only makes a probe slower, so one fast answer ends it."""
+            best = float("inf")
             for k in range(DELAY_PROBES):
                 if k:
                     await asyncio.sleep(DELAY_PROBE_GAP_S)
                 with contextlib.suppress(CommandRefused):
-                    trips.append(await self.link.round_trip_s(sid))
-                if trips and 0.5 * float(np.median(trips)) <= allowed:
+                    best = min(best, await self.link.round_trip_s(sid))
+                if 0.5 * best <= allowed:
                     break
-            return float(np.median(trips)) if trips else float("nan")
+            return best
 
-        trips = await asyncio.gather(*(median_s(i) for i in self._ids))
+        trips = await asyncio.gather(*(fastest_s(i) for i in self._ids))
         delays = {i: 0.5 * r for i, r in zip(self._ids, trips, strict=True) if np.isfinite(r)}
         self.link_delay_s = dict(delays)
         slow = {i: d for i, d in sorted(delays.items()) if d > allowed}
         if slow:
             sid, delay = next(iter(slow.items()))
             self._refuse("formation_start", None, (
-                f"vehicle {sid}'s link delay is {delay:.2f} s one way (half the median round trip of "
-                f"parameter reads), more than vehicle.latency_s {self.mission.vehicle.latency_s:g} s "
+                f"vehicle {sid}'s link delay is {delay:.2f} s one way (half the fastest of "
+                f"{DELAY_PROBES} timed parameter reads), more than vehicle.latency_s {self.mission.vehicle.latency_s:g} s "
                 f"+ {DELAY_ALLOWANCE_S:g} s the safety prediction allows: formation flight refused (fix the link, or "
                 f"set vehicle.latency_s to the measured delay)"))  # fmt: skip
         shown = ", ".join(f"{i}: {d * 1e3:.0f} ms" for i, d in sorted(delays.items()))
