@@ -490,15 +490,18 @@ class Station:
         await self._each(command, system_id, action, checked=True)
 
     def _if_reachable(self, action: Callable[[int], Awaitable[None]], *, in_air: bool) -> Callable[[int], Awaitable[None]]:
-        """``action`` on a vehicle that can hear (and is in the air, or may be); one that cannot is refused by
-        name (the others still get the command)."""
+        """``action`` on a vehicle in the air (or that may be); one without heartbeats gets it too (it may still
+        hear: a downlink-only loss), and a failure there is named as such."""
         async def run(system_id: int) -> None:
             tel = self.link.telemetry(system_id)
             if in_air and not tel.in_air:
                 return
-            if not tel.connected:
-                raise CommandRefused("not heard (no heartbeat)", system_id=system_id)
-            await action(system_id)
+            try:
+                await action(system_id)
+            except CommandRefused as exc:
+                if tel.connected:
+                    raise
+                raise CommandRefused(f"not heard (no heartbeat): {exc.reason}", system_id=system_id) from exc
 
         return run
 

@@ -17,6 +17,7 @@ import pytest
 
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
 from groundstation.mission.loader import load_mission
+from groundstation.mission.schema import GotoStep, HoldStep, LandStep
 from groundstation.sim.lockstep import Lockstep, LockstepFault, run_lockstep
 from groundstation.sim.lockstep_link import NedConverter
 from groundstation.sim.virtual_loop import Deadlock, run_virtual
@@ -212,3 +213,20 @@ def test_the_lag_knob_is_calibrated_on_the_px4_response() -> None:
     plan = bench.response_plan(np.random.default_rng(0), 4, "px4", table)
     assert plan["response"] == "px4" and set(plan["vehicle_params"]) == {1, 2, 3, 4}
     assert all(min(gains) <= p[bench.LAG_KNOB] <= max(gains) for p in plan["vehicle_params"].values())
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> None:
+    """Issue 9, case 3: vehicle 4's telemetry stops but it still hears the station (downlink-only loss) in the
+    middle of the line's slide along itself: it is dropped and held (not left on MAVSDK's resent setpoint), and the
+    others keep the minimum separation from it (truth)."""
+    survey = mission("survey-line.yaml")
+    steps = [*survey.steps[:2], HoldStep(duration_s=1.0), GotoStep(waypoints_ne_m=[(0.0, 2.5)], speed_mps=3.0),
+             LandStep()]  # fmt: skip
+    limits = survey.limits.model_copy(update={"settle_timeout_s": 3.0})
+    deaf = LockstepFault(4, "packet_loss", {"down_pct": 100}, step="goto", after_s=0.5)
+    result = run_lockstep(survey.model_copy(update={"steps": steps, "limits": limits}), seed=seed, faults=[deaf])
+    texts = failsafes(result)
+    assert any("vehicle 4 stale" in t and "dropped from the formation and held" in t for t in texts), texts
+    assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
+    assert not result.ok and "vehicle 4" in result.mission.reason, result.mission
