@@ -20,6 +20,13 @@ from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
 
 NO_HEALTH_REPORT = "no health report yet"  # health_detail before the first report (sent on each HEARTBEAT)
 RATE_WINDOW_S = 2.0  # the position stream's rate is measured over this window
+# Values that change less than this count as unchanged (frozen telemetry). A hovering PX4 never holds still: over
+# the 73 s of hover in ../shared/px4-sitl/steps.csv (AUTO_LOITER before offboard and every zero-velocity segment)
+# its EKF position moved at least 0.058 m (p1 0.079 m) and its velocity at least 0.049 m/s in every 1 s window,
+# and always more than 0.01 m within 0.27 s. GLOBAL_POSITION_INT resolves ~0.011 m and 0.01 m/s.
+UNCHANGED_POSITION_M = 0.01
+UNCHANGED_VELOCITY_MPS = 0.01
+METRES_PER_DEG_LAT = 111_320.0
 
 
 @dataclass(frozen=True)
@@ -47,10 +54,18 @@ class VehicleTelemetry:
     # ground while disarmed (None before that; PX4 sets home at arming). Not HOME_POSITION: PX4 keeps correcting
     # that by ~1 m steps after take-off.
     height_m: float | None = None
+    # clock() of the first of the latest run of positions (with velocities) that all stayed within
+    # UNCHANGED_POSITION_M / UNCHANGED_VELOCITY_MPS of each other (inf: none yet)
+    unchanged_since_s: float = math.inf
 
     def link_age_s(self, now_s: float) -> float:
         """Seconds since the last position arrived (inf before the first one)."""
         return now_s - self.position_time_s
+
+    def unchanged_s(self) -> float:
+        """Seconds over which positions kept arriving with position and velocity unchanged (0 while they change;
+        a link that stopped delivering does not count: that is its age)."""
+        return max(0.0, self.position_time_s - self.unchanged_since_s)
 
 
 class VehicleCache:
@@ -80,6 +95,8 @@ class VehicleCache:
         self.ground_alt_m: float | None = None  # absolute altitude last measured disarmed on the ground
         self._position_times: deque[float] = deque()  # arrival times within RATE_WINDOW_S
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
+        self.unchanged_since_s = math.inf
+        self._unchanged_ref: tuple[tuple[float, float, float], np.ndarray | None] | None = None
         self.changed = asyncio.Event()  # set on every stored item; waiters clear it
 
     def set_origin(self, origin: GeodeticOrigin) -> None:
@@ -110,6 +127,7 @@ class VehicleCache:
                 if self.geodetic is None or self.ground_alt_m is None
                 else self.geodetic[2] - self.ground_alt_m
             ),
+            unchanged_since_s=self.unchanged_since_s,
         )
 
     def position_rate_hz(self, now_s: float) -> float:
@@ -171,6 +189,24 @@ class VehicleCache:
         times.append(now)
         if times[0] < now - RATE_WINDOW_S:
             times.popleft()
+        self._track_change()
+
+    def _track_change(self) -> None:
+        """Restart the unchanged run when position or velocity moved beyond the hover-noise floor."""
+        assert self.geodetic is not None
+        ref = self._unchanged_ref
+        if ref is not None:
+            (lat0, lon0, alt0), vel0 = ref
+            lat, lon, alt = self.geodetic
+            moved_m = max(abs(lat - lat0) * METRES_PER_DEG_LAT,
+                          abs(lon - lon0) * METRES_PER_DEG_LAT * math.cos(math.radians(lat)), abs(alt - alt0))  # fmt: skip
+            vel = self.vel_ned_mps
+            same_vel = (vel is None) == (vel0 is None) and (
+                vel is None or float(np.abs(vel - vel0).max()) <= UNCHANGED_VELOCITY_MPS)  # fmt: skip
+            if moved_m <= UNCHANGED_POSITION_M and same_vel:
+                return
+        self._unchanged_ref = (self.geodetic, self.vel_ned_mps)
+        self.unchanged_since_s = self.position_time_s
 
     def store_velocity(self, item: Any) -> None:
         vel = np.array([item.north_m_s, item.east_m_s, item.down_m_s], dtype=float)
@@ -190,6 +226,8 @@ class VehicleCache:
         self.landed_state = item.name
 
     def store_in_air(self, item: bool) -> None:
+        if bool(item) != self.in_air:  # an unchanged run counts in the air only (on the ground values rest)
+            self._unchanged_ref, self.unchanged_since_s = None, math.inf
         self.in_air = bool(item)
 
     def store_health(self, item: Any) -> None:

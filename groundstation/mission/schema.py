@@ -202,7 +202,8 @@ class Limits(StrictModel):
     max_altitude_m: Real = Field(50.0, gt=0, le=MAX_ALTITUDE_M)
     """Highest formation altitude (above the mission's ``altitude_reference``), metres."""
     stale_after_s: Real = Field(1.0, gt=0, le=10)
-    """Telemetry older than this marks a vehicle stale, seconds."""
+    """Telemetry older than this marks a vehicle stale, seconds; telemetry frozen this long in the air (position
+    and velocity unchanged beyond PX4's hover noise while it keeps arriving) marks it lost."""
     lost_after_s: Real = Field(3.0, gt=0, le=60)
     """Telemetry older than this marks a vehicle lost, seconds."""
     low_battery_pct: Real = Field(20.0, ge=0, le=100)
@@ -213,11 +214,14 @@ class Limits(StrictModel):
     """A goto or a formation change starts only once every vehicle is this close to its slot, metres."""
     settle_timeout_s: Real = Field(20.0, gt=0, le=600)
     """Longest wait for the formation to settle before a step starts anyway (with an event), seconds."""
-    no_operator_after_s: float = Field(60.0, gt=0, le=3600)
+    no_operator_after_s: Real = Field(60.0, gt=0, le=3600)
     """Under ``serve`` (and the TUI, its client): how long airborne vehicles hold with no operator attached (the
     last client quit, crashed or lost its terminal) before they all land or return, seconds."""
     no_operator_action: Literal["land", "rtl"] = "land"
     """What airborne vehicles do after ``no_operator_after_s`` without an operator: land where they are, or RTL."""
+    land_after_failure_s: Real | None = Field(60.0, ge=0, le=3600)
+    """After a mission that failed or was aborted, ``fly`` holds every vehicle in the air, then lands them after
+    this many seconds (null: they hold until an operator acts, e.g. ``groundstation land MISSION``), seconds."""
 
 
 class ObstacleSpec(StrictModel):
