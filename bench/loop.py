@@ -17,9 +17,9 @@ import asyncio
 import json
 import time
 
+from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
 from groundstation.mission.schema import Mission
-from groundstation.station import Station
 from sim_stub import SwarmConfig, SwarmProcess, free_port_blocks
 
 SPACING_M = 5.0

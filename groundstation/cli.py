@@ -105,7 +105,7 @@ def simulate(mission: Path, as_json: bool, out_dir: Path | None, no_rotation: bo
 def fly(mission: Path, sim: bool, as_json: bool, log_path: Path | None, gcs_base_port: int | None,
         sim_truth_log: Path | None) -> None:
     """Fly a mission headless: progress on stderr, a summary at the end; exit 0 only when every step was done."""
-    from groundstation.flightlog import default_log_path
+    from groundstation.engine.flightlog import default_log_path
     from groundstation.headless import run_fly
     from groundstation.mission.loader import load_mission
 
@@ -168,7 +168,7 @@ SOCKET = click.option("--socket", "socket_path", type=click.Path(dir_okay=False,
               help="End once no client is attached and nothing is armed for 5 s (as started by `tui MISSION`).")
 def serve(mission: Path, sim: bool, socket_path: Path | None, log_path: Path | None, exit_when_idle: bool) -> None:
     """Run the station headless behind a local control socket; `groundstation tui --attach` operates it."""
-    from groundstation.flightlog import default_log_path
+    from groundstation.engine.flightlog import default_log_path
     from groundstation.mission.loader import load_mission
     from groundstation.server.endpoint import default_socket_path
     from groundstation.server.server import run_serve
@@ -189,7 +189,7 @@ def serve(mission: Path, sim: bool, socket_path: Path | None, log_path: Path | N
 def tui(mission: Path | None, sim: bool, attach: bool, socket_path: Path | None, log_path: Path | None) -> None:
     """Operator TUI: start a station for MISSION (default missions/demo.yaml) and attach, or --attach to a
     running one; ? shows the keys. Quitting leaves the station keeping the vehicles safe."""
-    from groundstation.flightlog import default_log_path
+    from groundstation.engine.flightlog import default_log_path
     from groundstation.mission.loader import load_mission
     from groundstation.server.endpoint import default_socket_path
     from groundstation.tui.run import run_tui

@@ -24,11 +24,12 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
 
+from groundstation.engine.commands import Command
+from groundstation.engine.state import Event, StationSnapshot
+from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.link.urls import parse_connection
 from groundstation.mission.schema import Mission, Signing
-from groundstation.state import Event, StationSnapshot
-from groundstation.station import Station
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 SIM_READY_TIMEOUT_S = 30.0
@@ -313,13 +314,14 @@ async def recover(mission: Mission, command: str, *, err: TextIO, landed_timeout
     Exit code 0 when every vehicle in the air took it, 1 when one could not (named on stderr)."""
     async with Station(mission, on_event=_Printer(err)) as station:
         await station.connect()
-        reason = station.check(command)
+        cmd = Command(command)
+        reason = station.check(cmd)
         if reason is not None:
             print(f"{command}: {reason}", file=err, flush=True)
             return EXIT_OK if reason == "no vehicle in air" else EXIT_FAILED
         try:
-            await getattr(station, command)()
-            if command == "land":
+            await getattr(station, cmd.method)()
+            if cmd is Command.LAND:
                 await station.wait_landed(landed_timeout_s)
         except CommandRefused as exc:
             print(f"{command} failed: {exc.reason}", file=err, flush=True)

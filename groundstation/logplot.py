@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.core import Obstacles
-from groundstation.flightlog import read_flight_log
+from groundstation.engine.flightlog import read_flight_log
 from groundstation.plots import save_plots
 
 

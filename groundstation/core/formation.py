@@ -23,6 +23,7 @@ Shapes (``spacing_m`` = distance between neighbours):
 
 from __future__ import annotations
 
+import enum
 import itertools
 from dataclasses import dataclass
 from functools import cached_property
@@ -33,6 +34,14 @@ from groundstation.core.stress import stress_matrix
 from groundstation.errors import FormationError
 
 SHAPES = ("square", "triangle", "line")
+
+
+class Role(enum.Enum):
+    """A vehicle's role in the affine formation: leaders track their slots, followers the stress-weighted
+    consensus of their neighbours."""
+
+    LEADER = "leader"
+    FOLLOWER = "follower"
 
 #: The paper's 6-vehicle graph (Table 1 non-zeros), 0-based.
 PAPER_EDGES_6 = ((0, 1), (0, 2), (0, 4), (1, 3), (1, 4), (1, 5), (2, 3), (2, 4), (2, 5), (3, 4), (4, 5))

@@ -28,6 +28,7 @@ from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, Telemet
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
+from groundstation.events import Event
 from groundstation.link.relay import Relay
 from groundstation.link.telemetry import (
     NO_HEALTH_REPORT,
@@ -37,7 +38,6 @@ from groundstation.link.telemetry import (
     start_streams,
 )
 from groundstation.link.urls import ConnectionUrl, parse_connection
-from groundstation.state import Event
 
 # armed state and mode arrive only in the 1 Hz HEARTBEAT: confirming them waits for ~6 heartbeats, so that a
 # lossy radio does not turn an accepted command into a refusal (at 10 % loss, 3 heartbeats in a row are lost

@@ -19,9 +19,15 @@ import numpy as np
 from groundstation.core import Obstacles, inside_geofence
 from groundstation.core.assignment import segment_gaps
 from groundstation.errors import FormationError, MissionError
-from groundstation.guidance import law_gains, vehicle_model
 from groundstation.link.urls import parse_connection
-from groundstation.mission.convert import control_params, geofence, obstacles_ne, sim_start_ne_m
+from groundstation.mission.convert import (
+    control_params,
+    geofence,
+    law_gains,
+    obstacles_ne,
+    sim_start_ne_m,
+    vehicle_model,
+)
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import (
     MAX_MISSION_S,

@@ -1,10 +1,13 @@
-"""A mission's settings as core objects: control parameters, obstacles and geofence in the common frame."""
+"""A mission's settings as core objects: control parameters, vehicle model and law gains, obstacles and geofence in
+the common frame."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from groundstation.core import ControlParams, GeodeticOrigin, Geofence, Obstacles, geodetic_to_ned
+from groundstation.core.vehicle_model import VehicleModel
+from groundstation.core.velocity_law import VelocityGains, design_gains
 from groundstation.errors import MissionError
 from groundstation.mission.schema import Mission
 
@@ -73,3 +76,24 @@ def geofence(mission: Mission) -> Geofence | None:
     polygon = None if f.polygon_ned_m is None else np.asarray(f.polygon_ned_m, dtype=float)
     return Geofence(polygon_ne_m=polygon, radius_m=f.circle_radius_m, min_alt_m=lim.min_altitude_m,
                     max_alt_m=lim.max_altitude_m)
+
+
+def vehicle_model(mission: Mission) -> VehicleModel:
+    """The station's model of the vehicles' velocity response, from the mission's ``vehicle:`` section (the
+    model's latency is the round trip: command up, telemetry down)."""
+    v = mission.vehicle
+    return VehicleModel(vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc,
+                        drag_per_s=v.drag_per_s, attitude_lag_s=v.attitude_lag_s, dead_time_s=v.dead_time_s,
+                        max_accel_mps2=v.max_accel_mps2, latency_s=2 * v.latency_s)  # fmt: skip
+
+
+def law_gains(mission: Mission, model: VehicleModel) -> VelocityGains:
+    """The live law's gains for this model (whose response includes the dead time and the link round trip; the
+    loop adds half a tick); the feed-forward previews the dead time and the uplink latency."""
+    v = mission.vehicle
+    return design_gains(
+        model.frequency_response,
+        vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc, drag_per_s=v.drag_per_s,
+        preview_s=v.dead_time_s + v.latency_s, loop_delay_s=0.5 / mission.rate_hz, telemetry_delay_s=v.latency_s,
+        phase_margin_deg=v.phase_margin_deg,
+    )  # fmt: skip

@@ -30,9 +30,9 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from groundstation.core import ROTATION_RULES, SHAPES, ControlParams
+from groundstation.core.formation import Role
 from groundstation.errors import LinkError
 from groundstation.link.urls import parse_connection
-from groundstation.state import Role
 
 MAX_DISTANCE_M = 20_000.0
 """Largest |north| or |east| of any position, and largest distance or radius, metres."""

@@ -14,6 +14,8 @@ import itertools
 from pathlib import Path
 from typing import Any, Self
 
+from groundstation.engine.commands import Command
+from groundstation.engine.state import Event, StationSnapshot
 from groundstation.errors import CommandRefused, GroundStationError, LinkError
 from groundstation.server.protocol import (
     MAX_LINE_BYTES,
@@ -25,7 +27,6 @@ from groundstation.server.protocol import (
     event_from_wire,
     snapshot_from_wire,
 )
-from groundstation.state import Event, StationSnapshot
 
 HISTORY = 2000
 ATTACH_TIMEOUT_S = 10.0
@@ -120,7 +121,7 @@ class StationClient:
             raise ConnectionError(self._lost or "no snapshot yet")
         return self._snapshot
 
-    def check(self, command: str, system_id: int | None = None) -> str | None:
+    def check(self, command: Command | str, system_id: int | None = None) -> str | None:
         if self._lost is not None:
             return f"station not reachable: {self._lost}"
         if system_id is not None and command in PER_VEHICLE:

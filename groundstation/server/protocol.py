@@ -19,7 +19,8 @@ import json
 from dataclasses import asdict, fields
 from typing import Any
 
-from groundstation.state import (
+from groundstation.engine.commands import Command
+from groundstation.engine.state import (
     Event,
     LinkStatus,
     LoopStatistics,
@@ -31,15 +32,11 @@ from groundstation.state import (
 
 VERSION = 1
 MAX_LINE_BYTES = 4 * 1024 * 1024  # a snapshot of a large fleet with its events stays far below
-# Station coroutine methods a client may call, and the keyword arguments each takes.
-COMMAND_METHODS: dict[str, tuple[str, ...]] = {
-    "connect": ("timeout_s",), "arm": ("system_id",), "takeoff": ("system_id", "altitude_m"),
-    "start_formation": (), "stop_formation": (), "set_formation": ("shape", "spacing_m", "heading_deg"),
-    "hold": ("system_id",), "land": ("system_id",), "rtl": ("system_id",), "kill": ("system_id",),
-    "run_mission": (), "pause_mission": (), "resume_mission": (), "abort_mission": (),
-}  # fmt: skip
-# Commands a snapshot message says the availability of for each vehicle (the fleet's answer stands for the rest).
-PER_VEHICLE = tuple(name for name, args in COMMAND_METHODS.items() if "system_id" in args)
+# Station coroutine methods a client may call, and the keyword arguments each takes (the engine's commands).
+COMMAND_METHODS: dict[str, tuple[str, ...]] = {c.method: c.args for c in Command}
+# Commands a snapshot message says the availability of for each vehicle (the fleet's answer stands for the rest);
+# the ``checks`` keys are the commands' values (``check_key``).
+PER_VEHICLE = tuple(c for c in Command if c.per_vehicle)
 
 
 class ProtocolError(Exception):

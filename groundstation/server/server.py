@@ -20,6 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Self, TextIO
 
+from groundstation.engine.commands import Command
+from groundstation.engine.state import Event
+from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.headless import emulated
 from groundstation.mission.schema import Mission
@@ -35,8 +38,6 @@ from groundstation.server.protocol import (
     event_to_wire,
     snapshot_to_wire,
 )
-from groundstation.state import Event
-from groundstation.station import COMMANDS, Station
 
 HISTORY = 2000  # events kept for clients attaching later
 MAX_BACKLOG_BYTES = 1024 * 1024  # unsent bytes to one client before it is dropped
@@ -112,17 +113,17 @@ class OperatorWatch:
             self._alone_since = now
             self._station.note("failsafe", f"no operator attached while airborne: all vehicles hold; "
                                f"{self._action} in {self._after_s:g} s unless one attaches", level="warning")  # fmt: skip
-            await self._each_airborne("hold")
+            await self._each_airborne(Command.HOLD)
         elif not self._acted and now - self._alone_since >= self._after_s:
             self._acted = True
             self._station.note("failsafe", f"no operator for {self._after_s:g} s: all vehicles {self._action}",
                                level="warning")  # fmt: skip
-            await self._each_airborne(self._action)
+            await self._each_airborne(Command(self._action))
 
-    async def _each_airborne(self, command: str) -> None:
+    async def _each_airborne(self, command: Command) -> None:
         """``command`` for the fleet, else (a vehicle lost refuses it for all) for each vehicle it applies to."""
         station = self._station
-        method = getattr(station, command)
+        method = getattr(station, command.method)
         targets: list[int | None] = [None] if station.check(command) is None else [
             v.system_id for v in station.snapshot().vehicles if station.check(command, v.system_id) is None]
         for system_id in targets:
@@ -222,7 +223,7 @@ class ControlServer:
         once per control tick ``tick`` whatever the number of clients."""
         station = self._station
         if self._checks is None or self._checks[0] != tick:
-            answers = {c: station.check(c) for c in COMMANDS}
+            answers = {c.value: station.check(c) for c in Command}
             answers |= {check_key(c, s): station.check(c, s) for c in PER_VEHICLE for s in station.system_ids}
             self._checks = tick, answers
         return self._checks[1]

@@ -1,4 +1,4 @@
-"""Lockstep simulation: the real :class:`~groundstation.station.Station` closed around the emulator's plant, in
+"""Lockstep simulation: the real :class:`~groundstation.engine.station.Station` closed around the emulator's plant, in
 virtual time, in one process, deterministic for a seed.
 
 This module is the one place in ``groundstation`` that imports ``sim_stub`` (tests/test_architecture.py): like
@@ -37,13 +37,13 @@ from typing import Any, Self
 import numpy as np
 
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
+from groundstation.engine.state import Event, MissionResult
+from groundstation.engine.station import Station
 from groundstation.errors import GroundStationError
 from groundstation.headless import with_gcs_ports
 from groundstation.mission.schema import Mission
 from groundstation.sim.lockstep_link import LockstepLink
 from groundstation.sim.virtual_loop import VirtualTimeLoop, run_virtual
-from groundstation.state import Event, MissionResult
-from groundstation.station import Station
 from sim_stub import PX4_HOME, FaultSpec, Geodetic, SwarmConfig, SwarmEngine, VehicleTruth
 
 PHYSICS_HZ = 50.0  # SwarmEngine.tick step (the demo's truth figures agree with 100 Hz to ~1 cm: see the tests)

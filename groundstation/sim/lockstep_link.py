@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
+from groundstation.events import Event
 from groundstation.link.fleet import (
     ARM_CONFIRM_S,
     DROPPED_POSITION_AGE_S,
@@ -49,7 +50,6 @@ from groundstation.link.fleet import (
 )
 from groundstation.link.telemetry import NO_HEALTH_REPORT, VehicleCache, VehicleTelemetry, convert_positions
 from groundstation.link.urls import ConnectionUrl, parse_connection
-from groundstation.state import Event
 
 M = mavlink
 GCS_SYSTEM_ID, GCS_COMPONENT_ID = 245, 190  # MAVSDK's own ids as a ground station

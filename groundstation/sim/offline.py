@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.core import ControlParams, ControlStep, Obstacles
+from groundstation.engine.state import Role
 from groundstation.mission.convert import control_params, obstacles_ne
 from groundstation.mission.reference import Reference, SlotAssignment
 from groundstation.mission.schema import Mission
-from groundstation.state import Role
 
 
 @dataclass(frozen=True)

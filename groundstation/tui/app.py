@@ -14,8 +14,9 @@ from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
 from textual.widgets import Button, DataTable, Footer, Input, Label
 
+from groundstation.engine.commands import Command
+from groundstation.engine.state import StationSnapshot
 from groundstation.errors import GroundStationError
-from groundstation.state import StationSnapshot
 from groundstation.tui.commands import (
     BY_NAME,
     COMMANDS,
@@ -36,12 +37,13 @@ REFRESH_HZ = 5.0  # screen refresh rate; the control loop runs on its own, much 
 
 
 def _bindings() -> list[Binding]:
-    shown = {"connect", "arm", "takeoff", "formation_start", "hold", "land", "rtl", "kill"}
+    shown = {Command.CONNECT, Command.ARM, Command.TAKEOFF, Command.FORMATION_START, Command.HOLD, Command.LAND,
+             Command.RTL, Command.KILL}
     out: list[Binding] = []
     for c in COMMANDS:
-        if c.name == "mission_resume":  # same key as pause: "p" toggles
+        if c.command is Command.MISSION_RESUME:  # same key as pause: "p" toggles
             continue
-        out.append(Binding(c.key, f"command('{c.name}')", c.label, show=c.name in shown))
+        out.append(Binding(c.key, f"command('{c.name}')", c.label, show=c.command in shown))
         if c.per_vehicle:
             keys = f"{c.key.upper()},shift+{c.key}"
             out.append(Binding(keys, f"command('{c.name}', True)", f"{c.label} selected", show=False))
@@ -137,7 +139,7 @@ class GroundStationApp(App[None]):
             if button.tooltip != tooltip:
                 button.tooltip = tooltip
 
-    def _reason(self, command: str, system_id: int | None = None) -> str | None:
+    def _reason(self, command: Command | str, system_id: int | None = None) -> str | None:
         """``Station.check``: None when ``command`` applies now, else why not."""
         try:
             return self.station.check(command, system_id)
@@ -171,8 +173,8 @@ class GroundStationApp(App[None]):
     def action_command(self, name: str, selected: bool = False) -> None:
         """Key or button for command ``name``, for the whole fleet or the selected vehicle."""
         spec = BY_NAME[name]
-        if name == "mission_pause" and self._reason("mission_resume") is None:
-            spec = BY_NAME["mission_resume"]
+        if name == Command.MISSION_PAUSE and self._reason(Command.MISSION_RESUME) is None:
+            spec = BY_NAME[Command.MISSION_RESUME]
         system_id = self.selected_id if selected else None
         if selected and system_id is None:
             self._refuse(spec.label, "no vehicle selected")
@@ -181,7 +183,7 @@ class GroundStationApp(App[None]):
         if reason is not None:
             self._refuse(f"{spec.label} {self._target(system_id)}", reason)
             return
-        if spec.name == "kill":
+        if spec.command is Command.KILL:
             self._confirm_kill(spec, system_id)
         else:
             self._send(f"{spec.label} {self._target(system_id)}", spec.coroutine(self.station, system_id))
@@ -225,7 +227,7 @@ class GroundStationApp(App[None]):
         self._apply_formation(shape)
 
     def _apply_formation(self, shape: str | None = None) -> None:
-        reason = self._reason("set_formation")
+        reason = self._reason(Command.SET_FORMATION)
         if reason is not None:
             self._refuse("formation", reason)
             return
@@ -274,7 +276,7 @@ class GroundStationApp(App[None]):
         async def done(confirmed: bool | None) -> None:
             if not confirmed:
                 return
-            if self._reason("hold") is None:
+            if self._reason(Command.HOLD) is None:
                 try:
                     await self.station.hold()
                 except GroundStationError as exc:

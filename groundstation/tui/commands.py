@@ -1,7 +1,7 @@
 """The operator commands the TUI offers (keys, buttons, help), and the engine interface it needs.
 
-Each command maps a :meth:`Station.check` name to the Station coroutine that performs it. Whether a command
-applies now is decided by the engine (``check``), never here.
+Each engine :class:`Command` gets its label, key and help here; the coroutine performing it is the command's
+``method``. Whether a command applies now is decided by the engine (``check``), never here.
 """
 
 from __future__ import annotations
@@ -10,16 +10,17 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from groundstation.engine.commands import Command
+from groundstation.engine.state import StationSnapshot
 from groundstation.errors import CommandRefused
-from groundstation.state import StationSnapshot
 
 
 class StationView(Protocol):
-    """What the TUI needs from the engine to draw; :class:`groundstation.station.Station` satisfies it."""
+    """What the TUI needs from the engine to draw; :class:`groundstation.engine.station.Station` satisfies it."""
 
     def snapshot(self) -> StationSnapshot: ...
 
-    def check(self, command: str, system_id: int | None = None) -> str | None: ...
+    def check(self, command: Command | str, system_id: int | None = None) -> str | None: ...
 
     async def hold(self, system_id: int | None = None) -> None: ...
 
@@ -39,7 +40,7 @@ class SnapshotView:
     def snapshot(self) -> StationSnapshot:
         return self._snapshot
 
-    def check(self, command: str, system_id: int | None = None) -> str | None:
+    def check(self, command: Command | str, system_id: int | None = None) -> str | None:
         return self.REASON
 
     async def _refused(self, *args: Any, **kwargs: Any) -> None:
@@ -51,50 +52,45 @@ class SnapshotView:
 
 @dataclass(frozen=True, slots=True)
 class CommandSpec:
-    """One operator command."""
+    """One operator command as the screen shows it."""
 
-    name: str  # the Station.check() name
-    method: str  # the Station coroutine method
+    command: Command
     label: str  # button label
     key: str  # key for the whole fleet; the upper-case key targets the selected vehicle when per_vehicle
-    per_vehicle: bool
     help: str
+
+    @property
+    def name(self) -> str:
+        """The command's wire name (button ids, key actions, ``check``)."""
+        return self.command.value
+
+    @property
+    def per_vehicle(self) -> bool:
+        return self.command.per_vehicle
 
     def coroutine(self, station: Any, system_id: int | None) -> Awaitable[None]:
         """The engine call for the fleet (``system_id=None``) or one vehicle."""
-        method: Callable[..., Awaitable[None]] = getattr(station, self.method)
+        method: Callable[..., Awaitable[None]] = getattr(station, self.command.method)
         return method(system_id) if self.per_vehicle else method()
 
 
 COMMANDS: tuple[CommandSpec, ...] = (
-    CommandSpec("connect", "connect", "Connect", "c", False, "connect to every vehicle of the mission"),
-    CommandSpec("arm", "arm", "Arm", "a", True, "arm"),
-    CommandSpec("takeoff", "takeoff", "Take off", "t", True, "take off to the mission altitude"),
-    CommandSpec(
-        "formation_start", "start_formation", "Formation", "f", False, "start formation flight (offboard)"
-    ),
-    CommandSpec("formation_stop", "stop_formation", "Stop", "s", False, "stop formation flight, hold"),
-    CommandSpec("hold", "hold", "Hold", "h", True, "hold position"),
-    CommandSpec("land", "land", "Land", "l", True, "land where they are"),
-    CommandSpec("rtl", "rtl", "RTL", "r", True, "return to launch"),
-    CommandSpec("kill", "kill", "Kill", "k", True, "KILL motors (asks for a second key: y)"),
-    CommandSpec("mission_run", "run_mission", "Run", "m", False, "run the mission's steps"),
-    CommandSpec("mission_pause", "pause_mission", "Pause", "p", False, "pause the mission (p again resumes)"),
-    CommandSpec("mission_resume", "resume_mission", "Resume", "p", False, "resume a paused mission"),
-    CommandSpec("mission_abort", "abort_mission", "Abort", "x", False, "abort the mission, all hold"),
+    CommandSpec(Command.CONNECT, "Connect", "c", "connect to every vehicle of the mission"),
+    CommandSpec(Command.ARM, "Arm", "a", "arm"),
+    CommandSpec(Command.TAKEOFF, "Take off", "t", "take off to the mission altitude"),
+    CommandSpec(Command.FORMATION_START, "Formation", "f", "start formation flight (offboard)"),
+    CommandSpec(Command.FORMATION_STOP, "Stop", "s", "stop formation flight, hold"),
+    CommandSpec(Command.HOLD, "Hold", "h", "hold position"),
+    CommandSpec(Command.LAND, "Land", "l", "land where they are"),
+    CommandSpec(Command.RTL, "RTL", "r", "return to launch"),
+    CommandSpec(Command.KILL, "Kill", "k", "KILL motors (asks for a second key: y)"),
+    CommandSpec(Command.MISSION_RUN, "Run", "m", "run the mission's steps"),
+    CommandSpec(Command.MISSION_PAUSE, "Pause", "p", "pause the mission (p again resumes)"),
+    CommandSpec(Command.MISSION_RESUME, "Resume", "p", "resume a paused mission"),
+    CommandSpec(Command.MISSION_ABORT, "Abort", "x", "abort the mission, all hold"),
 )
 BY_NAME = {c.name: c for c in COMMANDS}
-FLEET_BUTTONS = (
-    "connect",
-    "arm",
-    "takeoff",
-    "formation_start",
-    "formation_stop",
-    "hold",
-    "land",
-    "rtl",
-    "kill",
-)
+MISSION_BUTTONS = tuple(c.name for c in COMMANDS if c.name.startswith("mission_"))
+FLEET_BUTTONS = tuple(c.name for c in COMMANDS if c.name not in MISSION_BUTTONS)
 VEHICLE_BUTTONS = tuple(c.name for c in COMMANDS if c.per_vehicle)
-MISSION_BUTTONS = ("mission_run", "mission_pause", "mission_resume", "mission_abort")
 SHAPES = ("square", "triangle", "line")

@@ -1,4 +1,4 @@
-"""Fleet table: one row per vehicle, rendered from :class:`~groundstation.state.VehicleSnapshot`.
+"""Fleet table: one row per vehicle, rendered from :class:`~groundstation.engine.state.VehicleSnapshot`.
 
 The highlighted row is the "selected vehicle" that the per-vehicle commands target.
 """
@@ -10,7 +10,7 @@ import math
 from rich.text import Text
 from textual.widgets import DataTable
 
-from groundstation.state import LinkStatus, StationSnapshot, VehicleSnapshot
+from groundstation.engine.state import LinkStatus, StationSnapshot, VehicleSnapshot
 
 LINK_STYLE = {
     LinkStatus.OK: "green",

@@ -11,7 +11,7 @@ from rich.style import Style
 from textual.strip import Strip
 from textual.widget import Widget
 
-from groundstation.state import LinkStatus, Role, StationSnapshot, VehicleSnapshot
+from groundstation.engine.state import LinkStatus, Role, StationSnapshot, VehicleSnapshot
 from groundstation.tui.canvas import BrailleCanvas
 
 MIN_SPAN_M = 10.0  # the map never zooms in further than this (metres across)

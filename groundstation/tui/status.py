@@ -5,7 +5,7 @@ from __future__ import annotations
 from rich.text import Text
 from textual.widgets import RichLog, Static
 
-from groundstation.state import Event, StationSnapshot
+from groundstation.engine.state import Event, StationSnapshot
 
 LEVEL_STYLE = {"info": "", "warning": "yellow", "error": "bold red"}
 KIND_STYLE = {

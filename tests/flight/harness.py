@@ -12,11 +12,11 @@ from typing import Self
 
 import numpy as np
 
+from groundstation.engine.state import StationSnapshot
+from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
 from groundstation.mission.loader import load_mission
 from groundstation.mission.schema import Mission
-from groundstation.state import StationSnapshot
-from groundstation.station import Station
 from sim_stub import FaultSpec, Swarm, SwarmConfig, VehicleTruth, free_port_blocks
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

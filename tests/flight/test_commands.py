@@ -7,8 +7,8 @@ import asyncio
 import numpy as np
 import pytest
 
+from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused
-from groundstation.station import Station
 from tests.flight.harness import Flight, mission
 
 HOLD = "AUTO.LOITER"

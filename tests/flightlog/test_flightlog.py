@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.engine.flightlog import FlightLogWriter, default_log_path, read_flight_log
+from groundstation.engine.state import Event, Obstacle
 from groundstation.errors import GroundStationError
-from groundstation.flightlog import FlightLogWriter, default_log_path, read_flight_log
-from groundstation.state import Event, Obstacle
 
 
 def test_round_trip_keeps_positions_events_and_unknowns(tmp_path) -> None:

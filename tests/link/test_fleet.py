@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from groundstation.core.frames import GeodeticOrigin
+from groundstation.engine.state import Event
 from groundstation.errors import CommandRefused, LinkError
 from groundstation.link import FleetLink, VehicleLinkSpec
-from groundstation.state import Event
 from sim_stub import Swarm, VehicleTruth, free_port_blocks, free_udp_ports
 
 LAYOUT_NE_M = [(0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (-5.0, 3.0)]  # distinct, so a mix-up shows

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from groundstation.engine.state import Event
 from groundstation.errors import LinkError
 from groundstation.link import FleetLink, VehicleLinkSpec
-from groundstation.state import Event
 from sim_stub import Swarm, free_port_blocks
 from tests.link.test_fleet import truth_until
 

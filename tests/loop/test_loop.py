@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from groundstation.loop import FixedRateLoop, Tick, Watchdog
+from groundstation.engine.loop import FixedRateLoop, Tick, Watchdog
 
 
 class FakeClock:

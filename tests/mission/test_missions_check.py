@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from groundstation.engine.state import Role
 from groundstation.errors import MissionErrors
 from groundstation.mission.loader import load_mission, parse_mission, summary_line
 from groundstation.mission.schema import FormationStep, GotoStep, HoldStep, TakeoffStep
-from groundstation.state import Role
 
 MISSIONS = sorted((Path(__file__).parents[2] / "missions").glob("*.yaml"))
 

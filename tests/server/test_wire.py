@@ -12,13 +12,14 @@ import pytest
 from click.testing import CliRunner
 
 from groundstation.cli import main
+from groundstation.engine.state import StationSnapshot
+from groundstation.engine.commands import Command
+from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.mission.loader import parse_mission
 from groundstation.server.client import StationClient
 from groundstation.server.protocol import snapshot_from_wire, snapshot_to_wire
 from groundstation.server.server import ControlServer, EventHistory, OperatorWatch
-from groundstation.state import StationSnapshot
-from groundstation.station import COMMANDS, Station
 from sim_stub.ports import free_port_blocks
 
 MISSION = """
@@ -54,7 +55,7 @@ async def test_a_client_sees_the_station_as_it_is_and_gets_its_refusals(served: 
     station, path = served
     async with StationClient(path) as client:
         assert "before anyone attached" in [e.text for e in client.snapshot().events]  # the history on attach
-        for command in COMMANDS:
+        for command in Command:
             assert client.check(command) == station.check(command)
             assert client.check(command, 2) == station.check(command, 2)
         with pytest.raises(CommandRefused) as refused:

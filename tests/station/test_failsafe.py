@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from groundstation.failsafe import FailsafeMonitor
+from groundstation.engine.failsafe import FailsafeMonitor
+from groundstation.engine.state import LinkStatus
 from groundstation.link.telemetry import VehicleTelemetry
 from groundstation.mission.loader import load_mission
-from groundstation.state import LinkStatus
 from tests.flight.harness import MISSIONS
 
 IDS = [1, 2, 3, 4]

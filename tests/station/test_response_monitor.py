@@ -5,7 +5,7 @@ import numpy as np
 
 from groundstation.core.response_estimate import ResponseEstimate
 from groundstation.core.vehicle_model import VehicleModel
-from groundstation.response_monitor import LAG_RATIO_WARN, ResponseMonitor
+from groundstation.engine.response_monitor import LAG_RATIO_WARN, ResponseMonitor
 
 
 class _Scripted:

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from groundstation.state import (
+from groundstation.engine.state import (
     Event,
     LinkStatus,
     LoopStatistics,

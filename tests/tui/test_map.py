@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from groundstation.state import Obstacle, Role, StationSnapshot, VehicleSnapshot
+from groundstation.engine.state import Obstacle, Role, StationSnapshot, VehicleSnapshot
 from groundstation.tui.map import draw_map
 
 

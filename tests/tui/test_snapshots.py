@@ -5,7 +5,7 @@ Update with ``pytest tests/tui --snapshot-update`` only after looking at the dif
 
 from __future__ import annotations
 
-from groundstation.state import StationSnapshot
+from groundstation.engine.state import StationSnapshot
 from groundstation.tui import GroundStationApp, SnapshotView
 
 SIZE = (100, 30)

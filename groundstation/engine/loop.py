@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.state import LoopStatistics
+from groundstation.engine.state import LoopStatistics
 
 MIN_RATE_HZ = 5.0
 MAX_RATE_HZ = 50.0

@@ -9,17 +9,28 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, Coroutine
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
+from groundstation.engine.state import RUNNING, MissionResult
 from groundstation.errors import GroundStationError
 from groundstation.mission.schema import LandStep, Mission, RtlStep, TakeoffStep
-from groundstation.state import MissionResult
-
-if TYPE_CHECKING:
-    from groundstation.station import Station
 
 LANDED_TIMEOUT_S = 60.0
-RUNNING = ("running", "paused")
+
+
+class MissionHost(Protocol):
+    """What the runner needs of the engine (the station implements it): its clock and one call per kind of
+    step. Every call raises GroundStationError (or CommandRefused) when the step cannot go on."""
+
+    def clock(self) -> float: ...
+    def restart_mission_time(self) -> None: ...  # the mission reference from mission time 0
+    async def mission_takeoff(self, altitude_m: float | None) -> None: ...
+    async def mission_land(self, *, rtl: bool, timeout_s: float) -> None: ...
+    async def ensure_formation(self) -> None: ...
+    async def wait_settled(self, index: int, state: Callable[[], str]) -> None: ...
+    async def wait_reference_step(self, index: int, state: Callable[[], str]) -> None: ...
+    def left_formation(self) -> dict[int, str]: ...
+    async def mission_failed(self, reason: str) -> None: ...
 
 
 def step_text(step: Any) -> str:
@@ -40,8 +51,8 @@ class MissionRunner:
     """State ``idle`` -> ``running`` <-> ``paused`` -> ``done`` | ``incomplete`` (every step done, but a vehicle
     left the formation) | ``aborted`` | ``failed``."""
 
-    def __init__(self, station: Station, mission: Mission) -> None:
-        self._station = station
+    def __init__(self, host: MissionHost, mission: Mission) -> None:
+        self._host = host
         self._mission = mission
         self.state = "idle"
         self.step_text = ""
@@ -57,21 +68,10 @@ class MissionRunner:
         """Mission time runs: the mission is running (not paused) inside a reference step."""
         return self.state == "running" and self._in_reference
 
-    def check(self, command: str) -> str | None:
-        if command == "mission_run":
-            return "mission already running" if self.state in RUNNING else None
-        if command == "mission_pause":
-            return None if self.state == "running" else "mission not running"
-        if command == "mission_resume":
-            return None if self.state == "paused" else "mission not paused"
-        if command == "mission_abort":
-            return None if self.state in RUNNING else "no mission running"
-        return f"unknown command {command!r}"
-
     def start(self, spawn: Callable[[Coroutine[Any, Any, None], str], asyncio.Task[Any]]) -> None:
         self.state, self.reason, self._steps_done = "running", "", 0
-        self._started_s, self._ended_s = self._station.clock(), None
-        self._station.guidance.restart_mission()
+        self._started_s, self._ended_s = self._host.clock(), None
+        self._host.restart_mission_time()
         self._task = spawn(self._run(), "mission")
 
     def pause(self) -> None:
@@ -97,7 +97,7 @@ class MissionRunner:
         return self.result()
 
     def result(self) -> MissionResult:
-        end = self._ended_s if self._ended_s is not None else self._station.clock()
+        end = self._ended_s if self._ended_s is not None else self._host.clock()
         return MissionResult(
             ok=self.state == "done",
             state=self.state,
@@ -109,11 +109,11 @@ class MissionRunner:
 
     def _finish(self, state: str, reason: str) -> None:
         if self.state in RUNNING:
-            self.state, self.reason, self._ended_s = state, reason, self._station.clock()
+            self.state, self.reason, self._ended_s = state, reason, self._host.clock()
             self._in_reference = False
 
     async def _run(self) -> None:
-        station = self._station
+        host = self._host
         settle_first = False  # the first reference step (the assembly) starts at once
         try:
             for index, step in enumerate(self._mission.steps):
@@ -121,26 +121,26 @@ class MissionRunner:
                     await asyncio.sleep(0.05)
                 self.step_text = f"{index + 1}/{len(self._mission.steps)} {step_text(step)}"
                 if isinstance(step, TakeoffStep):
-                    await station.mission_takeoff(step.altitude_m)
+                    await host.mission_takeoff(step.altitude_m)
                 elif isinstance(step, (LandStep, RtlStep)):
-                    await station.mission_land(rtl=isinstance(step, RtlStep), timeout_s=LANDED_TIMEOUT_S)
+                    await host.mission_land(rtl=isinstance(step, RtlStep), timeout_s=LANDED_TIMEOUT_S)
                 else:
-                    await station.ensure_formation()
+                    await host.ensure_formation()
                     if settle_first and step.kind in ("goto", "formation"):  # from a converged formation
-                        await station.wait_settled(index, lambda: self.state)
+                        await host.wait_settled(index, lambda: self.state)
                     settle_first = True
                     self._in_reference = True
-                    await station.wait_reference_step(index, lambda: self.state)
+                    await host.wait_reference_step(index, lambda: self.state)
                     self._in_reference = False
                 self._steps_done = index + 1
-            left = station.left_formation()
+            left = host.left_formation()
             if left:  # never "done" with a vehicle that did not fly it
                 self._finish("incomplete", "all steps done, but " + "; ".join(left[k] for k in sorted(left)))
             else:
                 self._finish("done", "all steps done")
         except GroundStationError as exc:
             self._finish("failed", str(exc))
-            await station.mission_failed(str(exc))
+            await host.mission_failed(str(exc))
         finally:
             self._in_reference = False
             self.step_text = "" if self.state == "done" else self.step_text

@@ -25,8 +25,8 @@ from typing import IO, Any, Self
 
 import numpy as np
 
+from groundstation.engine.state import Event, Obstacle
 from groundstation.errors import GroundStationError
-from groundstation.state import Event, Obstacle
 
 FLUSH_INTERVAL_S = 1.0
 DEFAULT_LOG_DIR = Path("flight-logs")

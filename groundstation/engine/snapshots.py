@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.engine.state import LinkStatus, Obstacle, Role, StationSnapshot, VehicleSnapshot
 from groundstation.link.fleet import VehicleTelemetry
-from groundstation.state import LinkStatus, Obstacle, Role, StationSnapshot, VehicleSnapshot
 
 
 @dataclass(frozen=True)

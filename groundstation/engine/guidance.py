@@ -23,13 +23,12 @@ from groundstation.core.control import clamp_norm
 from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
-from groundstation.core.vehicle_model import VehicleModel
-from groundstation.core.velocity_law import VelocityBlend, VelocityGains, VelocityLaw, design_gains
+from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
+from groundstation.engine.state import Obstacle
 from groundstation.errors import FormationError
-from groundstation.mission.convert import control_params, geofence, obstacles_ne
+from groundstation.mission.convert import control_params, geofence, law_gains, obstacles_ne, vehicle_model
 from groundstation.mission.reference import Reference, ReferenceSample
 from groundstation.mission.schema import FormationStep, HoldStep, Mission
-from groundstation.state import Obstacle
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
 OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry, until it must have stopped:
@@ -315,23 +314,3 @@ class Guidance:
         undisturbed = not near and (safety is None or not safety.modified.any())
         return GuidanceOutput(vel, yaw, s.slots_ne_m, err, s, safety, np.flatnonzero(rows), undisturbed)
 
-
-def vehicle_model(mission: Mission) -> VehicleModel:
-    """The station's model of the vehicles' velocity response, from the mission's ``vehicle:`` section (the
-    model's latency is the round trip: command up, telemetry down)."""
-    v = mission.vehicle
-    return VehicleModel(vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc,
-                        drag_per_s=v.drag_per_s, attitude_lag_s=v.attitude_lag_s, dead_time_s=v.dead_time_s,
-                        max_accel_mps2=v.max_accel_mps2, latency_s=2 * v.latency_s)  # fmt: skip
-
-
-def law_gains(mission: Mission, model: VehicleModel) -> VelocityGains:
-    """The live law's gains for this model (whose response includes the dead time and the link round trip; the
-    loop adds half a tick); the feed-forward previews the dead time and the uplink latency."""
-    v = mission.vehicle
-    return design_gains(
-        model.frequency_response,
-        vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc, drag_per_s=v.drag_per_s,
-        preview_s=v.dead_time_s + v.latency_s, loop_delay_s=0.5 / mission.rate_hz, telemetry_delay_s=v.latency_s,
-        phase_margin_deg=v.phase_margin_deg,
-    )  # fmt: skip

@@ -6,7 +6,7 @@ in them. Every command either succeeds or raises :class:`CommandRefused`, and em
 Each tick (:meth:`Station._tick`, synchronous, never awaits a vehicle): one snapshot of the cached telemetry,
 link failsafes, then -- while flying in formation -- the guidance step (mission reference + pure core) gives NED
 velocity setpoints, the station failsafes zero or drop some of them, and they go out with the link's nowait send.
-A watchdog thread stops everyone if the ticks stop (see :mod:`groundstation.loop`).
+A watchdog thread stops everyone if the ticks stop (see :mod:`groundstation.engine.loop`).
 """
 
 from __future__ import annotations
@@ -22,32 +22,23 @@ from typing import Any, Self
 
 import numpy as np
 
+from groundstation.engine.commands import Command, Situation, availability, link_lost
+from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
+from groundstation.engine.flightlog import FlightLogWriter
+from groundstation.engine.guidance import Guidance, GuidanceOutput
+from groundstation.engine.loop import FixedRateLoop, Tick, Watchdog
+from groundstation.engine.response_monitor import ResponseMonitor
+from groundstation.engine.runner import LANDED_TIMEOUT_S, MissionRunner
+from groundstation.engine.snapshots import Scene, TickFrame, build_snapshot, max_finite
+from groundstation.engine.state import RUNNING, Event, LinkStatus, MissionResult, StationSnapshot
 from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
-from groundstation.failsafe import FailsafeAction, FailsafeMonitor
-from groundstation.flightlog import FlightLogWriter
-from groundstation.guidance import Guidance, GuidanceOutput
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
-from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.check import start_problem
 from groundstation.mission.convert import geodetic_origin
 from groundstation.mission.schema import Mission
-from groundstation.response_monitor import ResponseMonitor
-from groundstation.runner import LANDED_TIMEOUT_S, RUNNING, MissionRunner
-from groundstation.snapshots import Scene, TickFrame, build_snapshot, max_finite
-from groundstation.state import (
-    Event,
-    LinkStatus,
-    MissionResult,
-    StationSnapshot,
-)
 
-__all__ = ["COMMANDS", "MissionResult", "Station"]
+__all__ = ["Command", "MissionResult", "Station"]
 
-COMMANDS = (
-    "connect", "arm", "takeoff", "formation_start", "formation_stop", "set_formation", "hold", "land", "rtl",
-    "kill", "mission_run", "mission_pause", "mission_resume", "mission_abort",
-)  # fmt: skip
-STOP_COMMANDS = ("hold", "land", "rtl", "kill")  # go to every vehicle that can hear, the others are named
 EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
 WATCHDOG_MIN_S = 0.2
@@ -220,71 +211,27 @@ class Station:
         """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
         self._loop.reset_statistics()
 
-    def check(self, command: str, system_id: int | None = None) -> str | None:
-        """None when ``command`` applies now, else the reason it does not."""
-        if command not in COMMANDS:
-            return f"unknown command {command!r}"
-        if system_id is not None and system_id not in self._ids:
-            return f"no vehicle {system_id} in this mission"
-        if command == "connect":
-            return "already connected" if self._connected else None
-        if not self._connected:
-            return "not connected"
-        if command.startswith("mission_"):
-            return self._runner.check(command)
-        fresh = (
-            self.link.all_telemetry()
-        )  # a command may have just changed it (and the TUI calls from its thread)
-        ids = self._targets(system_id)
-        tel = {i: fresh[i] for i in ids}
+    def check(self, command: Command | str, system_id: int | None = None) -> str | None:
+        """None when ``command`` applies now (for ``system_id``, None: the fleet), else the reason it does not."""
+        return availability(command, system_id, self._situation())
+
+    def _situation(self) -> Situation:
+        """What availability depends on, now: the link's freshest telemetry (a command may have just changed it)."""
+        fresh = self.link.all_telemetry() if self._connected else {}
         now = self._clock()
-        if command in STOP_COMMANDS:  # to whoever can still hear (heartbeats), whatever its position telemetry
-            deaf = [i for i in ids if not tel[i].connected]
-            if deaf and (system_id is not None or len(deaf) == len(ids)):
-                return f"vehicle {deaf[0]} not heard (no heartbeat)"
-        else:
-            lost = [i for i in ids
-                    if self._failsafe.classify(tel[i], now) in (LinkStatus.LOST, LinkStatus.NOT_CONNECTED)]  # fmt: skip
-            if lost:
-                return f"vehicle {lost[0]} lost"
-        if command == "arm":
-            todo = [i for i in ids if not tel[i].armed]
-            return (
-                None
-                if todo
-                else ("all vehicles armed" if system_id is None else f"vehicle {system_id} armed")
-            )
-        if command == "takeoff":
-            return _first(ids, lambda i: not tel[i].armed, "not armed") or _first(
-                ids, lambda i: tel[i].in_air, "already in air"
-            ) or self._start_problem()
-        if command == "formation_start":
-            if self._formation_active:
-                return "already flying in formation"
-            return _first(self._ids, lambda i: not fresh[i].in_air, "not in air")
-        if command == "formation_stop":
-            return None if self._formation_active else "not flying in formation"
-        if command == "set_formation":
-            return "mission running: its steps set the formation" if self._runner.state in RUNNING else None
-        if command in ("hold", "land", "rtl"):
-            return (
-                _first(ids, lambda i: not tel[i].in_air, "not in air")
-                if system_id is not None
-                else (None if any(t.in_air for t in tel.values()) else "no vehicle in air")
-            )
-        if command == "kill":
-            return _first(ids, lambda i: not tel[i].armed, "not armed") if system_id is not None else None
-        return None
+        lost = frozenset(i for i, t in fresh.items() if link_lost(self._failsafe.classify(t, now)))
+        return Situation(tuple(self._ids), self._connected, fresh, lost, self._formation_active, self._runner.state,
+                         self._start_problem)  # fmt: skip
 
     # -- commands ------------------------------------------------------------------------------------------
 
     async def connect(self, timeout_s: float = 15.0) -> None:
-        self._refuse_unless("connect", None)
+        self._refuse_unless(Command.CONNECT, None)
         try:
             await self.link.connect(timeout_s=timeout_s)
         except LinkError as exc:
             self._emit("link", str(exc), level="error")
-            raise CommandRefused(str(exc), command="connect") from exc
+            raise CommandRefused(str(exc), command=Command.CONNECT) from exc
         self._connected = True
         self._telemetry = self.link.all_telemetry()
         self._guidance.set_origin(self.link.origin)
@@ -292,7 +239,7 @@ class Station:
 
     async def arm(self, system_id: int | None = None) -> None:
         """Arm one vehicle or (None) all of them, concurrently (each from HOLD, see ``_arm_from_hold``)."""
-        await self._each("arm", system_id, self._arm_from_hold)
+        await self._each(Command.ARM, system_id, self._arm_from_hold)
 
     async def _arm_from_hold(self, system_id: int) -> None:
         """Arm from HOLD: PX4 may be left in any mode (OFFBOARD after an offboard flight's landing, where arming
@@ -312,7 +259,7 @@ class Station:
             if target_m < MIN_TAKEOFF_M:
                 raise CommandRefused(
                     f"take-off altitude {altitude:g} m above {self._reference_name()} is only {target_m:.1f} m "
-                    f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command="takeoff")
+                    f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command=Command.TAKEOFF)
             await self.link.takeoff(sid, target_m)
             await self.link.wait_until(
                 lambda t: t.in_air and t.flight_mode != "TAKEOFF" and t.height_m is not None
@@ -322,7 +269,7 @@ class Station:
                 f"reach {target_m:.3g} m above its home and hold",
             )
 
-        await self._each("takeoff", system_id, one, done=f"at {altitude:g} m above {self._reference_name()}")
+        await self._each(Command.TAKEOFF, system_id, one, done=f"at {altitude:g} m above {self._reference_name()}")
 
     def _reference_name(self) -> str:
         return "their homes" if self.mission.altitude_reference == "home" else "the origin"
@@ -346,7 +293,7 @@ class Station:
 
     async def start_formation(self) -> None:
         """Stream formation setpoints, then switch every vehicle to OFFBOARD (confirmed from telemetry)."""
-        self._refuse_unless("formation_start", None)
+        self._refuse_unless(Command.FORMATION_START, None)
         await self._start_formation(mission=False)
 
     async def _start_formation(self, *, mission: bool) -> None:
@@ -358,12 +305,12 @@ class Station:
         self._watchdog.enabled = True
         try:
             await asyncio.wait_for(self._wait_streaming(), timeout=2.0 + PRIME_S)
-            await self._each("formation_start", None, self.link.start_offboard, checked=True,
+            await self._each(Command.FORMATION_START, None, self.link.start_offboard, checked=True,
                              done=f"flying in {self._guidance.formation_name} formation")  # fmt: skip
         except (CommandRefused, TimeoutError) as exc:
             await self._stop_streaming_into_hold("formation not started")
             if isinstance(exc, TimeoutError):
-                self._refuse("formation_start", None, "MAVSDK accepted no setpoint within 2 s")
+                self._refuse(Command.FORMATION_START, None, "MAVSDK accepted no setpoint within 2 s")
             raise
 
     async def _check_link_delays(self) -> None:
@@ -390,7 +337,7 @@ class Station:
         slow = {i: d for i, d in sorted(delays.items()) if d > allowed}
         if slow:
             sid, delay = next(iter(slow.items()))
-            self._refuse("formation_start", None, (
+            self._refuse(Command.FORMATION_START, None, (
                 f"vehicle {sid}'s link delay is {delay:.2f} s one way (half the fastest of "
                 f"{DELAY_PROBES} timed parameter reads), more than vehicle.latency_s {self.mission.vehicle.latency_s:g} s "
                 f"+ {DELAY_ALLOWANCE_S:g} s the safety prediction allows: formation flight refused (fix the link, or "
@@ -407,7 +354,7 @@ class Station:
 
     async def stop_formation(self) -> None:
         """Stop streaming setpoints; every vehicle goes to HOLD where it is."""
-        self._refuse_unless("formation_stop", None)
+        self._refuse_unless(Command.FORMATION_STOP, None)
         await self._runner.cancel("operator stopped the formation")
         await self._stop_streaming_into_hold("operator stopped the formation")
 
@@ -415,49 +362,49 @@ class Station:
         self, shape: str, spacing_m: float | None = None, heading_deg: float | None = None
     ) -> None:
         """Switch shape (square, triangle, line); in flight the slots move smoothly over the transition time."""
-        self._refuse_unless("set_formation", None)
+        self._refuse_unless(Command.SET_FORMATION, None)
         try:
             self._guidance.set_formation(shape, spacing_m, heading_deg)
         except FormationError as exc:
-            self._refuse("set_formation", None, str(exc))
+            self._refuse(Command.SET_FORMATION, None, str(exc))
         g = self._guidance
         self._emit(
             "formation", f"formation -> {g.formation_name}, {g.spacing_m:g} m, heading {g.heading_deg:g} deg"
         )
 
     async def hold(self, system_id: int | None = None) -> None:
-        await self._leave_formation("hold", system_id, self.link.hold)
+        await self._leave_formation(Command.HOLD, system_id, self.link.hold)
 
     async def land(self, system_id: int | None = None) -> None:
-        await self._leave_formation("land", system_id, self.link.land)
+        await self._leave_formation(Command.LAND, system_id, self.link.land)
 
     async def rtl(self, system_id: int | None = None) -> None:
-        await self._leave_formation("rtl", system_id, self.link.return_to_launch)
+        await self._leave_formation(Command.RTL, system_id, self.link.return_to_launch)
 
     async def kill(self, system_id: int | None = None) -> None:
         """Disarm at once, even in the air (the TUI asks twice)."""
-        await self._leave_formation("kill", system_id, self.link.kill)
+        await self._leave_formation(Command.KILL, system_id, self.link.kill)
 
     async def run_mission(self) -> None:
         """Run the mission's steps as an owned background task; progress in :meth:`snapshot`."""
-        self._refuse_unless("mission_run", None)
+        self._refuse_unless(Command.MISSION_RUN, None)
         self._left.clear()
         self._runner.start(self._spawn)
         self._emit("mission", f"mission {self.mission.name!r} started")
 
     async def pause_mission(self) -> None:
-        self._refuse_unless("mission_pause", None)
+        self._refuse_unless(Command.MISSION_PAUSE, None)
         self._runner.pause()
         self._emit("mission", "mission paused: formation holds its place")
 
     async def resume_mission(self) -> None:
-        self._refuse_unless("mission_resume", None)
+        self._refuse_unless(Command.MISSION_RESUME, None)
         self._runner.resume()
         self._emit("mission", "mission resumed")
 
     async def abort_mission(self) -> None:
         """Stop the mission; every vehicle holds."""
-        self._refuse_unless("mission_abort", None)
+        self._refuse_unless(Command.MISSION_ABORT, None)
         await self._runner.cancel("aborted by operator")
         await self._stop_streaming_into_hold("mission aborted")
         await self._hold_all(reason="mission aborted")
@@ -478,7 +425,7 @@ class Station:
         self._emit("refused", f"{who}{command} refused: {reason}", system_id=system_id, level="warning")
         raise CommandRefused(reason, system_id=system_id, command=command)
 
-    def _refuse_unless(self, command: str, system_id: int | None) -> None:
+    def _refuse_unless(self, command: Command, system_id: int | None) -> None:
         reason = self.check(command, system_id)
         if reason is not None:
             self._refuse(command, system_id, reason)
@@ -510,7 +457,7 @@ class Station:
         self._emit("command", f"{command}: {who} ok" + (f", {done}" if done else ""), system_id=system_id)
 
     async def _leave_formation(
-        self, command: str, system_id: int | None, action: Callable[[int], Awaitable[None]]
+        self, command: Command, system_id: int | None, action: Callable[[int], Awaitable[None]]
     ) -> None:
         """hold/land/rtl/kill: the vehicle leaves the formation first; a leader leaving stops everyone."""
         self._refuse_unless(command, system_id)
@@ -528,7 +475,7 @@ class Station:
                                                  f"({command})")  # fmt: skip
             self._streaming.discard(system_id)
         if system_id is None:  # "all": every vehicle that can hear (and for all but kill: is in the air)
-            action = self._if_reachable(action, in_air=command != "kill")
+            action = self._if_reachable(action, in_air=command is not Command.KILL)
         await self._each(command, system_id, action, checked=True)
 
     def _if_reachable(self, action: Callable[[int], Awaitable[None]], *, in_air: bool) -> Callable[[int], Awaitable[None]]:
@@ -619,9 +566,9 @@ class Station:
             actions += self._failsafe.restrict(cmd, pos_alt, vel, self._streaming)
             # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last one on its own)
             for action in actions:
-                if action.kind == "hold_all":
+                if action.kind is FailsafeKind.HOLD_ALL:
                     cmd[:] = 0.0
-                elif action.kind != "note":
+                elif action.kind is not FailsafeKind.NOTE:
                     cmd[self._ids.index(action.system_id)] = 0.0
             self._cmd_speed_mps = np.where(active, np.hypot(cmd[:, 0], cmd[:, 1]), 0.0)
             for k, sid in enumerate(self._ids):
@@ -688,18 +635,18 @@ class Station:
         """Turn one failsafe decision into an Event and (owned, background) vehicle commands."""
         self._emit("failsafe", action.text, system_id=action.system_id, level=action.level)
         sid = action.system_id
-        if sid is not None and action.kind != "note" and sid in self._streaming and self._runner.state in RUNNING:
+        if sid is not None and action.kind is not FailsafeKind.NOTE and sid in self._streaming and self._runner.state in RUNNING:
             self._left.setdefault(sid, action.text)
-        if action.kind == "left" and sid is not None:  # left by itself: it keeps what it does, the others go on
+        if action.kind is FailsafeKind.LEFT and sid is not None:  # left by itself: it keeps what it does, the others go on
             self._streaming.discard(sid)
-        elif action.kind in ("drop", "hold_vehicle") and sid is not None:  # its uplink may still work: hold it
+        elif action.kind in (FailsafeKind.DROP, FailsafeKind.HOLD_VEHICLE) and sid is not None:  # its uplink may still work: hold it
             self._streaming.discard(sid)
             if not self._failsafe.own_action(sid, self._telemetry.get(sid)):
                 self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
-        elif action.kind == "land_vehicle" and sid is not None:
+        elif action.kind is FailsafeKind.LAND_VEHICLE and sid is not None:
             self._streaming.discard(sid)
             self._spawn(self.link.land(sid), f"land vehicle {sid}")
-        elif action.kind == "hold_all" and self._formation_active:
+        elif action.kind is FailsafeKind.HOLD_ALL and self._formation_active:
             self._formation_off(action.text)  # no more setpoints from the next tick on
             self._spawn(self._failsafe_hold_all(action.text), "hold all")
 
@@ -743,14 +690,17 @@ class Station:
     def clock(self) -> float:
         return self._clock()
 
+    def restart_mission_time(self) -> None:
+        self._guidance.restart_mission()
+
     async def mission_takeoff(self, altitude_m: float | None) -> None:
         """Arm whoever is not armed, take off all (to ``altitude_m`` or the mission altitude)."""
         problem = self._start_problem()
         if problem is not None:  # before anything arms
-            self._refuse("takeoff", None, problem)
+            self._refuse(Command.TAKEOFF, None, problem)
         if any(not t.armed for t in self.link.all_telemetry().values()):
             try:
-                await self._each("arm", None, self._arm_if_needed, checked=True)
+                await self._each(Command.ARM, None, self._arm_if_needed, checked=True)
             except CommandRefused:  # nobody takes off alone: disarm whoever did arm, then report the refusal
                 await self.link.for_all(self._disarm_if_armed, self._ids)
                 raise
@@ -774,9 +724,9 @@ class Station:
     async def ensure_formation(self) -> None:
         """Reference steps need the formation flying: start it on the mission reference if it is not."""
         if not self._formation_active:
-            reason = self.check("formation_start")
+            reason = self.check(Command.FORMATION_START)
             if reason is not None:
-                raise CommandRefused(reason, command="formation_start")
+                raise CommandRefused(reason, command=Command.FORMATION_START)
             await self._start_formation(mission=True)
 
     async def wait_settled(self, index: int, state: Callable[[], str]) -> None:
@@ -824,7 +774,7 @@ class Station:
 
     async def mission_land(self, *, rtl: bool, timeout_s: float) -> None:
         """Land (or RTL) everyone and wait until all are on the ground and disarmed."""
-        await self._leave_formation("rtl" if rtl else "land", None,
+        await self._leave_formation(Command.RTL if rtl else Command.LAND, None,
                                     self.link.return_to_launch if rtl else self.link.land)  # fmt: skip
         await self._each("landed", None, lambda sid: self.link.wait_until(
             lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
@@ -909,10 +859,3 @@ def _plural_ids(ids: Iterable[int]) -> str:
     ids = sorted(ids)
     return f"vehicle{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))}"
 
-
-def _first(ids: Iterable[int], bad: Callable[[int], bool], what: str) -> str | None:
-    """ "vehicle N <what>" for the first vehicle where ``bad`` holds, else None."""
-    for i in ids:
-        if bad(i):
-            return f"vehicle {i} {what}"
-    return None

@@ -23,16 +23,17 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from groundstation.core.limits import breach_within, pairwise_distances
+from groundstation.engine.state import LinkStatus
 from groundstation.link.fleet import VehicleTelemetry
 from groundstation.mission.convert import geofence
 from groundstation.mission.schema import Mission
-from groundstation.state import LinkStatus
 
 FENCE_LOOKAHEAD_MARGIN_S = 0.5  # added to the time to brake from full speed
 # A noise-free vehicle (the emulator's ``fast`` profile) hovering reports the same values for ever; unchanged
@@ -43,12 +44,22 @@ SAFETY_MODES = ("LAND", "RETURN_TO_LAUNCH")  # a vehicle in one of these is doin
 PILOT_MODES = ("MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE")
 
 
+class FailsafeKind(enum.StrEnum):
+    """What a failsafe decision makes the station do."""
+
+    NOTE = "note"  # an event only
+    DROP = "drop"  # the vehicle leaves the formation and is held (its uplink may still work)
+    LEFT = "left"  # it left the formation by itself: no command, it keeps what it does
+    HOLD_VEHICLE = "hold_vehicle"
+    LAND_VEHICLE = "land_vehicle"
+    HOLD_ALL = "hold_all"  # the formation stops, every vehicle holds
+
+
 @dataclass(frozen=True)
 class FailsafeAction:
-    """``kind``: "note" (event only), "drop" (leaves the formation and is held), "left" (left the formation by
-    itself: no command), "hold_vehicle", "land_vehicle", "hold_all"."""
+    """One decision: its kind, the vehicle it is about (None: the fleet) and the operator's text."""
 
-    kind: str
+    kind: FailsafeKind
     system_id: int | None
     text: str
     level: str = "warning"
@@ -160,15 +171,15 @@ class FailsafeMonitor:
         text = f"vehicles {i} and {j} {why} (< {self._limits.min_separation_m:g} m)"
         flying = [k for k in (i, j) if k in streaming]
         if not flying:
-            yield FailsafeAction("note", i, f"{text}; neither is in the formation", level="error")
+            yield FailsafeAction(FailsafeKind.NOTE, i, f"{text}; neither is in the formation", level="error")
         elif any(k in self._leaders for k in flying):
-            yield FailsafeAction("hold_all", flying[0], f"{text}: the pair stops; a leader, so all vehicles hold",
+            yield FailsafeAction(FailsafeKind.HOLD_ALL, flying[0], f"{text}: the pair stops; a leader, so all vehicles hold",
                                  level="error")  # fmt: skip
         else:
             out = [k for k in (i, j) if k not in streaming]
             why_out = f" (vehicle {out[0]} is out of the formation)" if out else ""
             for k in flying:
-                yield FailsafeAction("hold_vehicle", k, f"{text}: the pair stops{why_out}", level="error")
+                yield FailsafeAction(FailsafeKind.HOLD_VEHICLE, k, f"{text}: the pair stops{why_out}", level="error")
 
     def restrict(
         self, cmd_ned_mps: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, streaming: set[int]
@@ -195,8 +206,8 @@ class FailsafeMonitor:
 
     def _stop(self, sid: int, text: str) -> FailsafeAction:
         if sid in self._leaders:
-            return FailsafeAction("hold_all", sid, f"{text}; leader, so all vehicles hold")
-        return FailsafeAction("hold_vehicle", sid, text)
+            return FailsafeAction(FailsafeKind.HOLD_ALL, sid, f"{text}; leader, so all vehicles hold")
+        return FailsafeAction(FailsafeKind.HOLD_VEHICLE, sid, text)
 
     def _link(
         self,
@@ -216,25 +227,25 @@ class FailsafeMonitor:
         if new == LinkStatus.OK:
             if sid in self._dropped:
                 self._dropped.discard(sid)
-                yield FailsafeAction("hold_vehicle", sid, f"vehicle {sid} link back: commanded to hold")
+                yield FailsafeAction(FailsafeKind.HOLD_VEHICLE, sid, f"vehicle {sid} link back: commanded to hold")
             elif old != LinkStatus.NOT_CONNECTED:
-                yield FailsafeAction("note", sid, f"vehicle {sid} link back", level="info")
+                yield FailsafeAction(FailsafeKind.NOTE, sid, f"vehicle {sid} link back", level="info")
             return
         what = (f"vehicle {sid} {new.value}: telemetry frozen for {frozen:.1f} s (position and velocity unchanged "
                 f"while it arrives)" if frozen > self._limits.stale_after_s
                 else f"vehicle {sid} {new.value}: telemetry {age:.1f} s old")  # fmt: skip
         if old != LinkStatus.OK:
-            yield FailsafeAction("note", sid, what)
+            yield FailsafeAction(FailsafeKind.NOTE, sid, what)
         elif formation_active and sid in streaming:
             self._dropped.add(sid)
             if sid in self._leaders:
                 yield FailsafeAction(
-                    "hold_all", sid, f"{what}; leader lost, all vehicles hold", level="error"
+                    FailsafeKind.HOLD_ALL, sid, f"{what}; leader lost, all vehicles hold", level="error"
                 )
             else:
-                yield FailsafeAction("drop", sid, f"{what}; dropped from the formation and held, the others go on")
+                yield FailsafeAction(FailsafeKind.DROP, sid, f"{what}; dropped from the formation and held, the others go on")
         else:
-            yield FailsafeAction("note", sid, what)
+            yield FailsafeAction(FailsafeKind.NOTE, sid, what)
 
     def _mode(self, sid: int, tel: VehicleTelemetry | None) -> Iterable[FailsafeAction]:
         """A vehicle of the formation seen in OFFBOARD that is now in another mode left it by itself."""
@@ -256,10 +267,10 @@ class FailsafeMonitor:
         said = f"; PX4 said: {tel.last_status_text!r}" if tel.last_status_text else ""
         text = f"vehicle {sid} left OFFBOARD without the station asking: {who} switched it to {mode}{said}"
         if sid in self._leaders:
-            yield FailsafeAction("hold_all", sid, f"{text}; leader out of the formation, the others hold",
+            yield FailsafeAction(FailsafeKind.HOLD_ALL, sid, f"{text}; leader out of the formation, the others hold",
                                  level="error")  # fmt: skip
         else:
-            yield FailsafeAction("left", sid, f"{text}; out of the formation, the others go on", level="error")
+            yield FailsafeAction(FailsafeKind.LEFT, sid, f"{text}; out of the formation, the others go on", level="error")
 
     def _battery(self, telemetry: Mapping[int, VehicleTelemetry]) -> Iterable[FailsafeAction]:
         for sid in self._ids:
@@ -269,10 +280,10 @@ class FailsafeMonitor:
             if tel.battery_pct < self._limits.low_battery_pct:
                 self._landing.add(sid)
                 text = f"vehicle {sid} battery {tel.battery_pct:.0f} % (< {self._limits.low_battery_pct:g} %): landing"
-                yield FailsafeAction("land_vehicle", sid, text)
+                yield FailsafeAction(FailsafeKind.LAND_VEHICLE, sid, text)
                 if sid in self._leaders:
                     yield FailsafeAction(
-                        "hold_all", sid, f"leader {sid} landing on low battery: all vehicles hold"
+                        FailsafeKind.HOLD_ALL, sid, f"leader {sid} landing on low battery: all vehicles hold"
                     )
 
     def _separation(

@@ -10,6 +10,23 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from groundstation.core.formation import Role
+from groundstation.events import Event
+
+__all__ = [
+    "RUNNING",
+    "Event",
+    "LinkStatus",
+    "LoopStatistics",
+    "MissionResult",
+    "Obstacle",
+    "Role",
+    "StationSnapshot",
+    "VehicleSnapshot",
+]
+
+RUNNING = ("running", "paused")  # mission states in which a mission run is under way
+
 
 class LinkStatus(enum.Enum):
     """How fresh a vehicle's telemetry is."""
@@ -18,11 +35,6 @@ class LinkStatus(enum.Enum):
     OK = "ok"
     STALE = "stale"  # older than the stale threshold (default 1 s)
     LOST = "lost"  # older than the lost threshold, or heartbeat timed out
-
-
-class Role(enum.Enum):
-    LEADER = "leader"
-    FOLLOWER = "follower"
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,17 +77,6 @@ class LoopStatistics:
     lateness_max_s: float = 0.0
     compute_p50_s: float = 0.0
     compute_max_s: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Something the operator should see in the event log: command result, refusal, STATUSTEXT, failsafe."""
-
-    time_s: float  # station monotonic time
-    kind: str  # "command", "refused", "statustext", "failsafe", "formation", "mission", "link", "info"
-    text: str
-    system_id: int | None = None
-    level: str = "info"  # "info", "warning", "error"
 
 
 @dataclass(frozen=True, slots=True)
