@@ -19,6 +19,7 @@ import time
 
 from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission
 from sim_stub import SwarmConfig, SwarmProcess, free_port_blocks
 
@@ -37,7 +38,7 @@ def bench_mission(n: int, rate_hz: float) -> tuple[Mission, list[tuple[float, fl
         "limits": {"min_separation_m": 1.5, "separation_influence_m": 3.0},
         "steps": ["takeoff", {"formation": "square"}, {"hold": 3600}],
     }  # fmt: skip
-    slots = Reference.from_mission(Mission.model_validate(spec)).at(0.0).slots_ne_m  # around (0, 0)
+    slots = Reference.from_plan(flight_plan(Mission.model_validate(spec))).at(0.0).slots_ne_m  # around (0, 0)
     layout = [(float(n_ - slots[0, 0]), float(e - slots[0, 1])) for n_, e in slots]
     mission = Mission.model_validate(
         {**spec, "start_center_ne_m": (-float(slots[0, 0]), -float(slots[0, 1]))}
@@ -52,7 +53,7 @@ async def measure(n: int, rate_hz: float, window_s: float) -> dict[str, float]:
                          profile="px4" if n <= 16 else "light")  # fmt: skip
     with SwarmProcess(config) as swarm:
         mission = with_gcs_ports(mission, gcs)
-        async with Station(mission) as station:
+        async with Station(flight_plan(mission)) as station:
             await station.connect(timeout_s=60.0)
             await station.run_mission()
             deadline = time.monotonic() + 120.0

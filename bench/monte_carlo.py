@@ -49,6 +49,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.mission.check import check_mission
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission, ObstacleSpec
 from groundstation.sim.lockstep import LockstepResult, run_lockstep
@@ -138,7 +139,7 @@ def _obstacle_on_a_leg(rng: np.random.Generator, mission: Mission, legs: list[tu
     """A point on one goto leg (35-65 % along it, off its centre line by up to half the spacing) that the
     leaders' planned slots and the start layout (n, 2) clear by the collision radius + margin (what ``check``
     demands), or None."""
-    reference = Reference.from_mission(mission)
+    reference = Reference.from_plan(flight_plan(mission))
     times = np.arange(0.0, reference.duration_s + 1e-9, 0.1)
     leaders = reference.sample(times).slots_ne_m[:, list(mission.leader_indices)].reshape(-1, 2)
     points_to_clear = np.vstack([leaders, layout_ne_m])

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.reference import Reference
 from groundstation.sim import simulate
@@ -40,7 +41,7 @@ def main() -> None:
     parser.add_argument("--mission", type=Path, default=PAPER)
     args = parser.parse_args()
     mission = load_mission(args.mission)
-    reference = Reference.from_mission(mission)
+    reference = Reference.from_plan(flight_plan(mission))
     times = np.arange(int(reference.duration_s / mission.simulation.dt_s) + 1) * mission.simulation.dt_s
     runs = [simulate(mission) for _ in range(args.repeats)]
     figures = {

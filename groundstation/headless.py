@@ -29,6 +29,7 @@ from groundstation.engine.state import Event, StationSnapshot
 from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.link.urls import parse_connection
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission, Signing
 
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
@@ -186,7 +187,7 @@ async def fly_mission(
     loop.add_signal_handler(signal.SIGINT, interrupted.set)
     printer = _Printer(progress)
     try:
-        async with Station(mission, log_path=log_path, on_event=printer) as station:
+        async with Station(flight_plan(mission), log_path=log_path, on_event=printer) as station:
             if await _unless_interrupted(interrupted, printer.connecting(station.connect())):
                 await station.run_mission()
                 waiter = asyncio.ensure_future(station.wait_mission())
@@ -312,7 +313,7 @@ async def recover(mission: Mission, command: str, *, err: TextIO, landed_timeout
     """``groundstation land|hold|rtl``: connect to the mission's fleet (already flying, e.g. after a ``fly`` that
     failed) and send ``command`` to every vehicle in the air that can hear; ``land`` waits until they are down.
     Exit code 0 when every vehicle in the air took it, 1 when one could not (named on stderr)."""
-    async with Station(mission, on_event=_Printer(err)) as station:
+    async with Station(flight_plan(mission), on_event=_Printer(err)) as station:
         await station.connect()
         cmd = Command(command)
         reason = station.check(cmd)

@@ -32,8 +32,7 @@ import numpy as np
 from groundstation.core.limits import breach_within, pairwise_distances
 from groundstation.engine.state import LinkStatus
 from groundstation.link.fleet import VehicleTelemetry
-from groundstation.mission.convert import geofence
-from groundstation.mission.schema import Mission
+from groundstation.mission.plan import FlightPlan
 
 FENCE_LOOKAHEAD_MARGIN_S = 0.5  # added to the time to brake from full speed
 # A noise-free vehicle (the emulator's ``fast`` profile) hovering reports the same values for ever; unchanged
@@ -68,16 +67,11 @@ class FailsafeAction:
 class FailsafeMonitor:
     """Latches what it has decided (so each failsafe fires once) and classifies each vehicle's link."""
 
-    def __init__(self, mission: Mission, ids: list[int], leaders: set[int]) -> None:
-        self._limits = mission.limits
+    def __init__(self, plan: FlightPlan, ids: list[int], leaders: set[int]) -> None:
+        self._limits = plan.limits
         self._ids = ids
         self._leaders = leaders
-        self.fence = geofence(mission)
-        self.fence_polygon_ne: tuple[tuple[float, float], ...] = (
-            tuple(map(tuple, mission.geofence.polygon_ned_m)) if mission.geofence and mission.geofence.polygon_ned_m
-            else ()
-        )  # fmt: skip
-        self.fence_radius_m = mission.geofence.circle_radius_m if mission.geofence else None
+        self.fence = plan.geofence
         self._lookahead_s = (
             self._limits.max_speed_mps / self._limits.max_accel_mps2 + FENCE_LOOKAHEAD_MARGIN_S
         )

@@ -26,9 +26,8 @@ from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
 from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
 from groundstation.engine.state import Obstacle
 from groundstation.errors import FormationError
-from groundstation.mission.convert import control_params, geofence, law_gains, obstacles_ne, vehicle_model
+from groundstation.mission.plan import FlightPlan, FormationStep, HoldStep
 from groundstation.mission.reference import Reference, ReferenceSample
-from groundstation.mission.schema import FormationStep, HoldStep, Mission
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
 OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry, until it must have stopped:
@@ -59,33 +58,31 @@ class GuidanceOutput:
 class Guidance:
     """Holds the reference in use, mission time and the commanded velocity state."""
 
-    def __init__(self, mission: Mission) -> None:
-        self.mission = mission
-        self.params = control_params(mission)
+    def __init__(self, plan: FlightPlan) -> None:
+        self.plan = plan
+        self.params = plan.control
         self.set_origin(None)
-        self.mission_reference = Reference.from_mission(mission)
+        self.mission_reference = Reference.from_plan(plan)
         self._reference = self.mission_reference
-        self._steps = mission.steps
+        self._steps = plan.steps
         self.in_mission = True
         self.time_s = 0.0
         self._sample = self._reference.at(0.0)
         self._vel_cmd_ne: np.ndarray | None = None  # last horizontal command (rate limit)
-        self._blend = VelocityBlend(len(mission.fleet))  # the velocity the law feeds back
+        self._blend = VelocityBlend(len(plan.fleet))  # the velocity the law feeds back
         self._law: VelocityLaw | None = None  # of the formation in force, the obstacles and the params
-        self.vehicle_model = vehicle_model(mission)
-        self.gains = law_gains(mission, self.vehicle_model)
-        self._fence = geofence(mission)
+        self.vehicle_model = plan.vehicle_model
+        self.gains = plan.gains
+        self._fence = plan.geofence
         self._safety: tuple[bytes, SafetyFilter] | None = None  # (active mask, its filter)
         self._path = tuple(tuple(map(float, p)) for p in self.mission_reference.path_ne_m())
         # (N,) common-frame down of each vehicle's altitude zero (the station sets it; zeros: the shared origin)
-        self.altitude_base_down_m = np.zeros(len(mission.fleet))
+        self.altitude_base_down_m = np.zeros(len(plan.fleet))
 
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
         """Place the obstacles (lat/lon ones need the shared origin: the mission's, else the first home)."""
-        placeable = origin is not None or all(o.north_m is not None for o in self.mission.obstacles)
-        self.obstacles_core: Obstacles = (
-            obstacles_ne(self.mission, origin) if placeable else Obstacles.empty()
-        )
+        placeable = origin is not None or all(o.local for o in self.plan.obstacles)
+        self.obstacles_core: Obstacles = self.plan.obstacles_ne(origin) if placeable else Obstacles.empty()
         self._safety = None  # rebuilt with the placed obstacles
         o = self.obstacles_core
         self.obstacles = tuple(
@@ -102,12 +99,12 @@ class Guidance:
     @property
     def spacing_m(self) -> float:
         """Spacing of the formation step in force (the first one from time 0), metres."""
-        ref, spacing = self._reference, self.mission.spacing_m
+        ref, spacing = self._reference, self.plan.spacing_m
         for k, st in enumerate(self._steps):
             if isinstance(st, FormationStep):
                 if ref.step_start_s[k] > self.time_s:
                     break
-                spacing = st.spacing_m or self.mission.spacing_m
+                spacing = st.spacing_m or self.plan.spacing_m
         return float(spacing)
 
     @property
@@ -143,13 +140,13 @@ class Guidance:
         integral and feed-forward states start from zero."""
         self._vel_cmd_ne = np.nan_to_num(vel_ned_mps[:, :2])
         self._safety = None
-        self._blend = VelocityBlend(len(self.mission.fleet))
+        self._blend = VelocityBlend(len(self.plan.fleet))
         if self._law is not None:
             self._law.reset()
         if mission:
             if self.time_s == 0.0 and np.isfinite(pos_ned_m[:, :2]).all():  # assemble from where they are
-                self.mission_reference = Reference.from_mission(self.mission, start_positions_ne_m=pos_ned_m[:, :2])
-            self._reference, self._steps, self.in_mission = self.mission_reference, self.mission.steps, True
+                self.mission_reference = Reference.from_plan(self.plan, start_positions_ne_m=pos_ned_m[:, :2])
+            self._reference, self._steps, self.in_mission = self.mission_reference, self.plan.steps, True
         else:
             centre = np.nanmean(pos_ned_m[:, :2], axis=0)
             known = np.isfinite(pos_ned_m[:, :2]).all()
@@ -167,18 +164,18 @@ class Guidance:
         previous = self._reference, self._steps, self.in_mission, self.time_s
         self._manual(shape, spacing_m, heading_deg, self._sample.center_ne_m, blend=True)
         closest_m = self._closest_slots_m()
-        if closest_m < self.mission.limits.min_separation_m:
+        if closest_m < self.plan.limits.min_separation_m:
             self._reference, self._steps, self.in_mission, self.time_s = previous
             raise FormationError(
                 f"the change to {shape} would bring two slots {closest_m:.1f} m apart "
-                f"(< {self.mission.limits.min_separation_m:g} m minimum separation); try a larger spacing"
+                f"(< {self.plan.limits.min_separation_m:g} m minimum separation); try a larger spacing"
             )
         self._sample = self._reference.at(self.time_s)
 
     def restart_mission(self) -> None:
         """A mission run starts: its reference from mission time 0."""
         self._reference, self._steps, self.in_mission, self.time_s = (
-            self.mission_reference, self.mission.steps, True, 0.0)  # fmt: skip
+            self.mission_reference, self.plan.steps, True, 0.0)  # fmt: skip
 
     def _closest_slots_m(self) -> float:
         """Smallest distance between two slots of the reference in use over its changes (exact), and in force."""
@@ -200,19 +197,17 @@ class Guidance:
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
                 *, blend: bool, positions: np.ndarray | None = None) -> None:  # fmt: skip
-        now = FormationStep(
-            shape=self._sample.shape, spacing_m=self.spacing_m or None, heading_deg=self.heading_deg
-        )
+        now = FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None,
+                            heading_deg=self.heading_deg, transition_s=None, wait=True)  # fmt: skip
         target = FormationStep(shape=shape, spacing_m=spacing_m or self.spacing_m or None,
-                               heading_deg=self.heading_deg if heading_deg is None else heading_deg)  # fmt: skip
-        steps = [now, target, HoldStep(duration_s=0.0)] if blend else [target, HoldStep(duration_s=0.0)]
-        manual = self.mission.model_copy(
-            update={"steps": steps, "start_center_ne_m": tuple(map(float, centre))}
-        )
+                               heading_deg=self.heading_deg if heading_deg is None else heading_deg,
+                               transition_s=None, wait=True)  # fmt: skip
+        steps = (now, target, HoldStep(duration_s=0.0)) if blend else (target, HoldStep(duration_s=0.0))
         # the slots in force keep their vehicles (blend); a new formation is assigned from where they are
         start = self._sample.slots_ne_m if blend or positions is None else positions
-        self._reference = Reference.from_mission(manual, start_positions_ne_m=start)  # FormationError: cannot fly
-        self._steps = manual.steps
+        self._reference = Reference.from_plan(self.plan, np.asarray(centre, dtype=float), start_positions_ne_m=start,
+                                              steps=steps)  # FormationError: cannot fly
+        self._steps = steps
         self.in_mission, self.time_s = False, 0.0
 
     def _velocity_law(self, sample: ReferenceSample) -> VelocityLaw:
@@ -232,8 +227,8 @@ class Guidance:
         from their measured states)."""
         key = active.tobytes()
         if self._safety is None or self._safety[0] != key:
-            lim = self.mission.limits
-            f = SafetyFilter(int(active.sum()), self.vehicle_model, 1.0 / self.mission.rate_hz,
+            lim = self.plan.limits
+            f = SafetyFilter(int(active.sum()), self.vehicle_model, 1.0 / self.plan.rate_hz,
                              min_separation_m=lim.min_separation_m, obstacles=self.obstacles_core,
                              fence=self._fence, design_speed_mps=lim.max_speed_mps,
                              margin_m=lim.estimate_margin_m)  # fmt: skip
@@ -296,7 +291,7 @@ class Guidance:
         rows = active & known
         cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s)
         down_m = pos_ned_m[:, 2]
-        alt_err_m = self.altitude_base_down_m - self.mission.altitude_m - down_m
+        alt_err_m = self.altitude_base_down_m - self.plan.altitude_m - down_m
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = cmd_ne
         # down-velocity toward the mission altitude; none where the altitude is unknown

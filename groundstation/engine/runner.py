@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 from groundstation.engine.state import RUNNING, MissionResult
 from groundstation.errors import GroundStationError
-from groundstation.mission.schema import LandStep, Mission, RtlStep, TakeoffStep
+from groundstation.mission.plan import FlightPlan, LandStep, RtlStep, TakeoffStep
 
 LANDED_TIMEOUT_S = 60.0
 
@@ -51,9 +51,9 @@ class MissionRunner:
     """State ``idle`` -> ``running`` <-> ``paused`` -> ``done`` | ``incomplete`` (every step done, but a vehicle
     left the formation) | ``aborted`` | ``failed``."""
 
-    def __init__(self, host: MissionHost, mission: Mission) -> None:
+    def __init__(self, host: MissionHost, plan: FlightPlan) -> None:
         self._host = host
-        self._mission = mission
+        self._plan = plan
         self.state = "idle"
         self.step_text = ""
         self.reason = ""
@@ -104,7 +104,7 @@ class MissionRunner:
             reason=self.reason,
             duration_s=end - (self._started_s or end),
             steps_done=self._steps_done,
-            steps_total=len(self._mission.steps),
+            steps_total=len(self._plan.steps),
         )
 
     def _finish(self, state: str, reason: str) -> None:
@@ -116,10 +116,10 @@ class MissionRunner:
         host = self._host
         settle_first = False  # the first reference step (the assembly) starts at once
         try:
-            for index, step in enumerate(self._mission.steps):
+            for index, step in enumerate(self._plan.steps):
                 while self.state == "paused":
                     await asyncio.sleep(0.05)
-                self.step_text = f"{index + 1}/{len(self._mission.steps)} {step_text(step)}"
+                self.step_text = f"{index + 1}/{len(self._plan.steps)} {step_text(step)}"
                 if isinstance(step, TakeoffStep):
                     await host.mission_takeoff(step.altitude_m)
                 elif isinstance(step, (LandStep, RtlStep)):

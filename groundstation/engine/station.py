@@ -1,7 +1,8 @@
 """The engine: fleet link + fixed-rate formation loop + mission runner + failsafes, all tasks owned here.
 
-Callers (CLI, TUI, tests) only call the commands below and read :meth:`Station.snapshot`; no control logic lives
-in them. Every command either succeeds or raises :class:`CommandRefused`, and emits an :class:`Event` either way.
+Built from a :class:`~groundstation.mission.plan.FlightPlan` (the face converts the mission once) and a link
+factory. Callers (CLI, station process, tests) only call the commands below and read :meth:`Station.snapshot`; no
+control logic lives in them. Every command either succeeds or raises :class:`CommandRefused`, and emits an :class:`Event` either way.
 
 Each tick (:meth:`Station._tick`, synchronous, never awaits a vehicle): one snapshot of the cached telemetry,
 link failsafes, then -- while flying in formation -- the guidance step (mission reference + pure core) gives NED
@@ -33,9 +34,7 @@ from groundstation.engine.snapshots import Scene, TickFrame, build_snapshot, max
 from groundstation.engine.state import RUNNING, Event, LinkStatus, MissionResult, StationSnapshot
 from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
-from groundstation.mission.check import start_problem
-from groundstation.mission.convert import geodetic_origin
-from groundstation.mission.schema import Mission
+from groundstation.mission.plan import FlightPlan, start_problem
 
 __all__ = ["Command", "MissionResult", "Station"]
 
@@ -64,7 +63,7 @@ class Station:
 
     def __init__(
         self,
-        mission: Mission,
+        plan: FlightPlan,
         *,
         clock: Callable[[], float] = time.monotonic,
         log_path: Path | None = None,
@@ -72,21 +71,21 @@ class Station:
         link_factory: Callable[..., FleetLink] | None = None,  # FleetLink's signature; None = FleetLink
         watchdog: bool = True,  # False: no watchdog thread (lockstep, where the loop's clock is virtual)
     ) -> None:
-        self.mission = mission
+        self.plan = plan
         self._link_factory, self._watchdog_thread = link_factory or FleetLink, watchdog
         self._clock = clock
         self._log_path = log_path
         self._on_event = on_event
-        self._ids: list[int] = [v.system_id for v in mission.fleet]
-        self._leaders: set[int] = {self._ids[i] for i in mission.leader_indices}
-        self._specs = [VehicleLinkSpec(v.system_id, v.connection) for v in mission.fleet]
+        self._ids: list[int] = list(plan.system_ids)
+        self._leaders: set[int] = {self._ids[i] for i in plan.leader_indices}
+        self._specs = [VehicleLinkSpec(v.system_id, v.connection) for v in plan.fleet]
         self._events: collections.deque[Event] = collections.deque(maxlen=EVENT_HISTORY)
         self._link: FleetLink | None = None
         self._log: FlightLogWriter | None = None
         self._connected = False
-        self._guidance = Guidance(mission)
-        self._failsafe = FailsafeMonitor(mission, self._ids, self._leaders)
-        self._loop = FixedRateLoop(self._tick, rate_hz=mission.rate_hz, clock=clock)
+        self._guidance = Guidance(plan)
+        self._failsafe = FailsafeMonitor(plan, self._ids, self._leaders)
+        self._loop = FixedRateLoop(self._tick, rate_hz=plan.rate_hz, clock=clock)
         timeout = max(WATCHDOG_MIN_S, WATCHDOG_TICKS * self._loop.period_s)
         self._watchdog = Watchdog(
             lambda: self._loop.last_tick_end_s, self._on_stall, timeout_s=timeout, clock=clock
@@ -101,7 +100,7 @@ class Station:
         self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
         self._stall_pending: tuple[float, float] | None = None
-        self._runner = MissionRunner(self, mission)
+        self._runner = MissionRunner(self, plan)
         self._assignment_logged = ""
         self._response = ResponseMonitor(self._ids, self._guidance.vehicle_model, self._loop.period_s)
         self._telemetry: dict[int, VehicleTelemetry] = {}
@@ -117,21 +116,21 @@ class Station:
     # -- lifecycle -----------------------------------------------------------------------------------------
 
     async def __aenter__(self) -> Self:
-        signing = {} if self.mission.signing is None else {"signing_key": self.mission.signing.key_bytes()}
+        signing = {} if self.plan.signing_key is None else {"signing_key": self.plan.signing_key}
         self._link = self._link_factory(
-            self._specs, origin=geodetic_origin(self.mission), clock=self._clock, on_event=self._record,
-            telemetry_rate_hz=max(MIN_POSITION_RATE_HZ, self.mission.rate_hz), **signing,
+            self._specs, origin=self.plan.origin, clock=self._clock, on_event=self._record,
+            telemetry_rate_hz=max(MIN_POSITION_RATE_HZ, self.plan.rate_hz), **signing,
         )
         await self._link.__aenter__()
         if self._log_path is not None:
             self._log = FlightLogWriter(self._log_path)
             self._log.header(
-                mission=self.mission.name,
+                mission=self.plan.name,
                 fleet=self._ids,
                 obstacles=self._guidance.obstacles,
                 geofence_ned_m=self._failsafe.fence_polygon_ne,
                 geofence_radius_m=self._failsafe.fence_radius_m,
-                min_separation_m=self.mission.limits.min_separation_m,
+                min_separation_m=self.plan.limits.min_separation_m,
             )
         self._spawn(self._loop.run(), "control loop")
         if self._watchdog_thread:
@@ -205,7 +204,7 @@ class Station:
     def _scene(self) -> Scene:
         g, f = self._guidance, self._failsafe
         return Scene(tuple(self._ids), frozenset(self._leaders), g.path_ne_tuple(), g.obstacles,
-                     f.fence_polygon_ne, f.fence_radius_m, self.mission.altitude_reference == "home")  # fmt: skip
+                     f.fence_polygon_ne, f.fence_radius_m, self.plan.altitude_reference == "home")  # fmt: skip
 
     def reset_statistics(self) -> None:
         """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
@@ -252,7 +251,7 @@ class Station:
     async def takeoff(self, system_id: int | None = None, altitude_m: float | None = None) -> None:
         """Take off to ``altitude_m`` (default: the mission altitude, above ``mission.altitude_reference``) and
         return once there: each vehicle's height above its own home, which is what PX4's take-off flies."""
-        altitude = self.mission.altitude_m if altitude_m is None else altitude_m
+        altitude = self.plan.altitude_m if altitude_m is None else altitude_m
 
         async def one(sid: int) -> None:
             target_m = altitude - self._ground_up_m(sid)  # above this vehicle's home
@@ -272,20 +271,20 @@ class Station:
         await self._each(Command.TAKEOFF, system_id, one, done=f"at {altitude:g} m above {self._reference_name()}")
 
     def _reference_name(self) -> str:
-        return "their homes" if self.mission.altitude_reference == "home" else "the origin"
+        return "their homes" if self.plan.altitude_reference == "home" else "the origin"
 
     def _ground_up_m(self, system_id: int) -> float:
         """Height of a vehicle's home above the altitude reference: 0 for ``home``, else its ground's altitude
         above the shared origin (common frame), from the altitude it measured on the ground."""
         t = self.link.telemetry(system_id)
-        if self.mission.altitude_reference == "home" or t.pos_ned_m is None or t.height_m is None:
+        if self.plan.altitude_reference == "home" or t.pos_ned_m is None or t.height_m is None:
             return 0.0
         return -float(t.pos_ned_m[2]) - t.height_m
 
     def _altitude_base_down_m(self, pos_ned_m: np.ndarray) -> np.ndarray:
         """(N,) common-frame down of each vehicle's altitude zero: its home (``home``; 0 where not measured yet)
         or the shared origin (``origin``: zeros)."""
-        if self.mission.altitude_reference == "origin":
+        if self.plan.altitude_reference == "origin":
             return np.zeros(len(self._ids))
         heights = np.array([np.nan if (t := self._telemetry.get(i)) is None or t.height_m is None else t.height_m
                             for i in self._ids])  # fmt: skip
@@ -316,7 +315,7 @@ class Station:
     async def _check_link_delays(self) -> None:
         """Measure every link's delay; refuse formation flight on a link slower than the mission's model allows
         (its safety prediction would be late). A link that answers no probe is left to the link failsafes."""
-        allowed = self.mission.vehicle.latency_s + DELAY_ALLOWANCE_S
+        allowed = self.plan.vehicle.latency_s + DELAY_ALLOWANCE_S
 
         async def fastest_s(sid: int) -> float:
             """The fastest of up to DELAY_PROBES round trips, DELAY_PROBE_GAP_S apart (so that no late answer to
@@ -339,7 +338,7 @@ class Station:
             sid, delay = next(iter(slow.items()))
             self._refuse(Command.FORMATION_START, None, (
                 f"vehicle {sid}'s link delay is {delay:.2f} s one way (half the fastest of "
-                f"{DELAY_PROBES} timed parameter reads), more than vehicle.latency_s {self.mission.vehicle.latency_s:g} s "
+                f"{DELAY_PROBES} timed parameter reads), more than vehicle.latency_s {self.plan.vehicle.latency_s:g} s "
                 f"+ {DELAY_ALLOWANCE_S:g} s the safety prediction allows: formation flight refused (fix the link, or "
                 f"set vehicle.latency_s to the measured delay)"))  # fmt: skip
         shown = ", ".join(f"{i}: {d * 1e3:.0f} ms" for i, d in sorted(delays.items()))
@@ -390,7 +389,7 @@ class Station:
         self._refuse_unless(Command.MISSION_RUN, None)
         self._left.clear()
         self._runner.start(self._spawn)
-        self._emit("mission", f"mission {self.mission.name!r} started")
+        self._emit("mission", f"mission {self.plan.name!r} started")
 
     async def pause_mission(self) -> None:
         self._refuse_unless(Command.MISSION_PAUSE, None)
@@ -709,7 +708,7 @@ class Station:
     def _start_problem(self) -> str | None:
         """Why the vehicles' real positions forbid a take-off (too close together, inside an obstacle), or None
         (``START_TOLERANCE_M`` for GPS scatter at rest: a row laid out at exactly the planned distance flies)."""
-        return start_problem(self.mission, self._positions()[:, :2], self._guidance.obstacles_core,
+        return start_problem(self.plan, self._positions()[:, :2], self._guidance.obstacles_core,
                              tolerance_m=START_TOLERANCE_M)
 
     async def _disarm_if_armed(self, system_id: int) -> None:
@@ -736,7 +735,7 @@ class Station:
         starts in motion (chained gotos) is not held."""
         if not self._guidance.starts_at_rest(index):
             return
-        limits = self.mission.limits
+        limits = self.plan.limits
         started_s = self._clock()
         deadline_s = started_s + limits.settle_timeout_s
         while True:
@@ -809,7 +808,7 @@ class Station:
         if self._formation_active:
             await self._stop_streaming_into_hold("mission ended")
         await self._hold_all(reason="mission ended early")
-        after_s = self.mission.limits.land_after_failure_s
+        after_s = self.plan.limits.land_after_failure_s
         if after_s is None:
             return f"{_plural_ids(air)} holding in the air (limits.land_after_failure_s: null)"
         self._emit("failsafe", f"{_plural_ids(air)} in the air: landing in {after_s:g} s "

@@ -20,14 +20,8 @@ from groundstation.core import Obstacles, inside_geofence
 from groundstation.core.assignment import segment_gaps
 from groundstation.errors import FormationError, MissionError
 from groundstation.link.urls import parse_connection
-from groundstation.mission.convert import (
-    control_params,
-    geofence,
-    law_gains,
-    obstacles_ne,
-    sim_start_ne_m,
-    vehicle_model,
-)
+from groundstation.mission.convert import control_params, flight_plan, geofence, sim_start_ne_m
+from groundstation.mission.plan import start_problem
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import (
     MAX_MISSION_S,
@@ -59,19 +53,20 @@ def check_mission(mission: Mission) -> list[Issue]:
         control_params(mission)
     except FormationError as exc:
         return [Issue(("gains",), str(exc), "gains and limits the control core accepts")]
+    plan = flight_plan(mission)
     try:
-        law_gains(mission, vehicle_model(mission))
+        _ = plan.gains  # the design may fail for this vehicle model
     except FormationError as exc:
         return [Issue(("vehicle",), str(exc), "a vehicle model the position loop can be designed for")]
-    obstacles = obstacles_ne(mission)
+    obstacles = plan.obstacles_ne()
     starts = _start_layouts(mission)
     issues = [Issue(loc, problem, START_EXPECTED) for loc, positions in starts
-              if (problem := start_problem(mission, positions, obstacles)) is not None]
+              if (problem := start_problem(plan, positions, obstacles)) is not None]
     if issues:
         return issues
     first = starts[0][1] if starts else None
     try:
-        reference = Reference.from_mission(mission, start_positions_ne_m=first)
+        reference = Reference.from_plan(plan, start_positions_ne_m=first)
     except FormationError as exc:
         return [Issue(_formation_loc(mission), str(exc), f"a formation {len(mission.fleet)} vehicles can fly")]
     except MissionError as exc:
@@ -84,37 +79,6 @@ def check_mission(mission: Mission) -> list[Issue]:
 
 START_EXPECTED = ("start positions distinct, limits.min_separation_m + limits.estimate_margin_m apart and clear of "
                   "every obstacle")
-
-
-def start_problem(mission: Mission, positions_ne_m: np.ndarray, obstacles: Obstacles,
-                  tolerance_m: float = 0.0) -> str | None:
-    """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
-    two vehicles closer than ``limits.min_separation_m + limits.estimate_margin_m``, or one within an obstacle's
-    collision radius plus ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's
-    layout, the station of the vehicles' real positions before it arms.
-
-    Why the estimate margin: PX4's take-off (AUTO.TAKEOFF, which the station cannot steer) holds each vehicle's
-    *estimated* position, so the truth drifts with the EKF's error; two vehicles 2.7 m apart came 1.55 m apart by
-    the end of the climb in the Monte Carlo (seed 1, trial 184), two 2.0 m apart 1.47 m (seed 2, trial 25). The
-    margin is the one the safety filter keeps in flight for the same errors. ``tolerance_m``: measured positions
-    (the station's) may fall short of the pair distance by this much (GPS scatter at rest)."""
-    pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
-    ids = [v.system_id for v in mission.fleet]
-    need = mission.limits.min_separation_m + mission.limits.estimate_margin_m
-    i, j = np.triu_indices(len(pos), 1)
-    gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
-    close = np.flatnonzero(gaps < need - tolerance_m)
-    if close.size:
-        k = close[np.argmin(gaps[close])]
-        return f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart (less than {need:g} m)"
-    if len(obstacles.centers_ne_m):
-        gap = np.linalg.norm(pos[:, None, :] - obstacles.centers_ne_m, axis=-1)
-        inside = np.argwhere(gap < obstacles.collision_radius_m + mission.limits.obstacle_margin_m)
-        if len(inside):
-            v, m = inside[0]
-            return f"vehicle {ids[v]} starts {gap[v, m]:.1f} m from obstacle {m} (within its collision radius " \
-                   f"{obstacles.collision_radius_m[m]:g} m + limits.obstacle_margin_m)"
-    return None
 
 
 def _start_layouts(mission: Mission) -> list[tuple[Loc, np.ndarray]]:

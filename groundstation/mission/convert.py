@@ -1,15 +1,15 @@
-"""A mission's settings as core objects: control parameters, vehicle model and law gains, obstacles and geofence in
-the common frame."""
+"""A mission's settings as core objects (control parameters, obstacles and geofence in the common frame), and the
+one conversion of a validated mission into the engine's :class:`~groundstation.mission.plan.FlightPlan`."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from groundstation.core import ControlParams, GeodeticOrigin, Geofence, Obstacles, geodetic_to_ned
-from groundstation.core.vehicle_model import VehicleModel
-from groundstation.core.velocity_law import VelocityGains, design_gains
-from groundstation.errors import MissionError
+from groundstation.mission import plan
 from groundstation.mission.schema import Mission
+
+SERVER_LIMITS = {"no_operator_after_s", "no_operator_action"}  # the station process's (``serve``), not the engine's
 
 
 def geodetic_origin(mission: Mission) -> GeodeticOrigin | None:
@@ -35,21 +35,7 @@ def control_params(mission: Mission, mass_kg: float = 1.0, **overrides: float | 
 
 def obstacles_ne(mission: Mission, origin: GeodeticOrigin | None = None) -> Obstacles:
     """The obstacles in the common frame; lat/lon ones are placed around ``origin`` (default: the mission's)."""
-    origin = origin or geodetic_origin(mission)
-    centers = []
-    for o in mission.obstacles:
-        if o.north_m is not None and o.east_m is not None:
-            centers.append((o.north_m, o.east_m))
-        else:
-            if origin is None:
-                raise MissionError("an obstacle in lat/lon needs an origin", field="origin",
-                                   expected="origin: {lat_deg, lon_deg, alt_m}")
-            centers.append(tuple(geodetic_to_ned(o.lat_deg, o.lon_deg, origin.alt_m, origin)[:2]))
-    return Obstacles(
-        np.array(centers, dtype=float).reshape(-1, 2),
-        np.array([o.collision_radius_m for o in mission.obstacles], dtype=float),
-        np.array([o.influence_radius_m for o in mission.obstacles], dtype=float),
-    )
+    return plan.place_obstacles(_obstacles(mission), origin or geodetic_origin(mission))
 
 
 def sim_start_ne_m(mission: Mission) -> np.ndarray:
@@ -78,22 +64,33 @@ def geofence(mission: Mission) -> Geofence | None:
                     max_alt_m=lim.max_altitude_m)
 
 
-def vehicle_model(mission: Mission) -> VehicleModel:
-    """The station's model of the vehicles' velocity response, from the mission's ``vehicle:`` section (the
-    model's latency is the round trip: command up, telemetry down)."""
-    v = mission.vehicle
-    return VehicleModel(vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc,
-                        drag_per_s=v.drag_per_s, attitude_lag_s=v.attitude_lag_s, dead_time_s=v.dead_time_s,
-                        max_accel_mps2=v.max_accel_mps2, latency_s=2 * v.latency_s)  # fmt: skip
 
-
-def law_gains(mission: Mission, model: VehicleModel) -> VelocityGains:
-    """The live law's gains for this model (whose response includes the dead time and the link round trip; the
-    loop adds half a tick); the feed-forward previews the dead time and the uplink latency."""
-    v = mission.vehicle
-    return design_gains(
-        model.frequency_response,
-        vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc, drag_per_s=v.drag_per_s,
-        preview_s=v.dead_time_s + v.latency_s, loop_delay_s=0.5 / mission.rate_hz, telemetry_delay_s=v.latency_s,
-        phase_margin_deg=v.phase_margin_deg,
+def flight_plan(mission: Mission) -> plan.FlightPlan:
+    """The engine's frozen plan of a validated mission (built once, by the face that flies it)."""
+    fence = mission.geofence
+    return plan.FlightPlan(
+        name=mission.name,
+        fleet=tuple(plan.PlannedVehicle(v.system_id, v.connection, v.role) for v in mission.fleet),
+        steps=tuple(_step(s) for s in mission.steps),
+        altitude_m=mission.altitude_m, altitude_reference=mission.altitude_reference, spacing_m=mission.spacing_m,
+        rate_hz=mission.rate_hz, start_center_ne_m=tuple(map(float, mission.start_center_ne_m)),
+        origin=geodetic_origin(mission), control=control_params(mission),
+        vehicle=plan.VehicleResponse(**mission.vehicle.model_dump()),
+        limits=plan.SafetyLimits(**mission.limits.model_dump(exclude=SERVER_LIMITS)),
+        obstacles=_obstacles(mission), geofence=geofence(mission),
+        fence_polygon_ne=tuple(map(tuple, fence.polygon_ned_m)) if fence and fence.polygon_ned_m else (),
+        fence_radius_m=fence.circle_radius_m if fence else None,
+        signing_key=None if mission.signing is None else mission.signing.key_bytes(),
     )  # fmt: skip
+
+
+def _obstacles(mission: Mission) -> tuple[plan.PlannedObstacle, ...]:
+    return tuple(plan.PlannedObstacle(**o.model_dump()) for o in mission.obstacles)
+
+
+def _step(step: object) -> plan.Step:
+    """One schema step as the plan's (same fields; waypoints as tuples)."""
+    fields = step.model_dump()  # type: ignore[attr-defined]
+    if "waypoints_ne_m" in fields:
+        fields["waypoints_ne_m"] = tuple(tuple(map(float, p)) for p in fields["waypoints_ne_m"])
+    return plan.STEP_TYPES[step.kind](**fields)  # type: ignore[attr-defined]

@@ -56,7 +56,7 @@ from groundstation.core.assignment import (
 )
 from groundstation.core.formation import Formation, make_formation, rotation_ne
 from groundstation.errors import MissionError
-from groundstation.mission.schema import FormationStep, GotoStep, HoldStep, Mission, Step, TakeoffStep
+from groundstation.mission.plan import FlightPlan, FormationStep, GotoStep, HoldStep, Step, TakeoffStep
 
 REFERENCE_ACCEL_FRACTION = 0.5
 """Share of ``limits.max_accel_mps2`` the reference itself may use (speed ramps, formation changes, rotations).
@@ -498,13 +498,14 @@ class _ChangePlan:
 class _Builder:
     """Walks the steps once, collecting path segments, blends, formations and step times."""
 
-    def __init__(self, mission: Mission, start_center_ne_m: np.ndarray, start_positions_ne_m: np.ndarray | None):
-        self.mission = mission
-        self.n = len(mission.fleet)
-        self.accel = mission.limits.max_accel_mps2 * REFERENCE_ACCEL_FRACTION
+    def __init__(self, plan: FlightPlan, steps: tuple[Step, ...], start_center_ne_m: np.ndarray,
+                 start_positions_ne_m: np.ndarray | None) -> None:  # fmt: skip
+        self.plan, self.steps = plan, steps
+        self.n = len(plan.fleet)
+        self.accel = plan.limits.max_accel_mps2 * REFERENCE_ACCEL_FRACTION
         # changes keep the slots apart by the minimum separation plus the margin for estimate errors
-        self.min_sep = mission.limits.min_separation_m + mission.limits.estimate_margin_m
-        self.leaders = mission.leader_indices
+        self.min_sep = plan.limits.min_separation_m + plan.limits.estimate_margin_m
+        self.leaders = plan.leader_indices
         self.start_positions = start_positions_ne_m
         self.t = 0.0
         self.pos = np.asarray(start_center_ne_m, dtype=float)
@@ -544,14 +545,14 @@ class _Builder:
     # -- formation steps --------------------------------------------------------------------------------------
 
     def run_formation(self, index: int, step: FormationStep) -> None:
-        spacing = float(step.spacing_m if step.spacing_m is not None else self.mission.spacing_m)
+        spacing = float(step.spacing_m if step.spacing_m is not None else self.plan.spacing_m)
         base = self.formation(step.shape, spacing)
         heading = float(np.radians(step.heading_deg)) if step.heading_deg is not None else self.heading
         if self.q is None:  # the first formation is in force from mission time 0
             self._first_formation(index, step, base, spacing, heading)
             return
         turn = float((heading - self.heading + np.pi) % (2 * np.pi) - np.pi)
-        duration = step.transition_s if step.transition_s is not None else self.mission.limits.transition_s
+        duration = step.transition_s if step.transition_s is not None else self.plan.limits.transition_s
         plan = self._plan_change(base, turn, float(duration))
         start = max(self.t, self.change_end)
         if plan.rotation or turn:
@@ -640,7 +641,7 @@ class _Builder:
         chain: list[_Run] = []
         joined: list[bool] = []  # whether chain[k] flows into chain[k + 1]
         previous_goto = None  # index into chain of the last run of the latest goto, if it may still be joined
-        for index, step in enumerate(self.mission.steps):
+        for index, step in enumerate(self.steps):
             if isinstance(step, GotoStep):
                 runs = _goto_runs(index, step, pos)
                 self.runs[index] = runs
@@ -737,9 +738,9 @@ class _Builder:
         self.hold(duration)
 
 
-def _step_text(step: Step, mission: Mission) -> str:
+def _step_text(step: Step, altitude_m: float) -> str:
     if isinstance(step, TakeoffStep):
-        return f"takeoff to {step.altitude_m or mission.altitude_m:g} m"
+        return f"takeoff to {step.altitude_m or altitude_m:g} m"
     if isinstance(step, FormationStep):
         text = f"formation {step.shape}"
         if step.heading_deg is not None:
@@ -757,7 +758,6 @@ class Reference:
     """The leaders' reference of a mission over mission time (seconds from the start of the first step)."""
 
     def __init__(self, builder: _Builder) -> None:
-        mission = builder.mission
         cols = list(zip(*builder.segments, strict=True))
         self._path = _Path(
             start_s=np.array(cols[0], dtype=float),
@@ -788,7 +788,7 @@ class Reference:
         """Mission time at which each step starts, seconds."""
         self.step_end_s: tuple[float, ...] = tuple(builder.step_end_s)
         """Mission time at which each step ends (equal to its start for takeoff, land, rtl), seconds."""
-        self.step_texts: tuple[str, ...] = tuple(_step_text(s, mission) for s in mission.steps)
+        self.step_texts: tuple[str, ...] = tuple(_step_text(s, builder.plan.altitude_m) for s in builder.steps)
         """Human text of each step."""
         self.duration_s: float = float(builder.t)
         """Mission time at which the last step ends, seconds."""
@@ -802,14 +802,16 @@ class Reference:
         the previous one starts at speed: holding mission time there would stop the slots at once), m/s."""
 
     @classmethod
-    def from_mission(
+    def from_plan(
         cls,
-        mission: Mission,
+        plan: FlightPlan,
         start_center_ne_m: np.ndarray | None = None,
         *,
         start_positions_ne_m: np.ndarray | None = None,
+        steps: tuple[Step, ...] | None = None,
     ) -> Reference:
-        """Build the reference; ``start_center_ne_m`` (2,) overrides ``mission.start_center_ne_m``.
+        """Build the reference; ``start_center_ne_m`` (2,) overrides ``plan.start_center_ne_m``, ``steps`` the
+        plan's steps (a manual formation of the same fleet and limits).
 
         ``start_positions_ne_m`` (n, 2): where the vehicles are (fleet order, NE metres) when the first formation
         takes over: they are assigned to its slots by minimum cost (``core.assignment``). Default: the fleet
@@ -818,18 +820,19 @@ class Reference:
         Raises FormationError (a shape the fleet cannot fly, leaders that cannot span the plane) or MissionError
         (a corner radius that does not fit, no formation step).
         """
-        if not any(isinstance(s, FormationStep) for s in mission.steps):
+        steps = plan.steps if steps is None else steps
+        if not any(isinstance(s, FormationStep) for s in steps):
             raise MissionError("the mission has no formation step", field="steps",
                                expected="a formation step (e.g. '- formation: square')")
-        start = mission.start_center_ne_m if start_center_ne_m is None else start_center_ne_m
+        start = plan.start_center_ne_m if start_center_ne_m is None else start_center_ne_m
         positions = None
         if start_positions_ne_m is not None:
-            positions = np.asarray(start_positions_ne_m, dtype=float).reshape(len(mission.fleet), 2)
-        builder = _Builder(mission, np.asarray(start, dtype=float), positions)
-        first = next(i for i, s in enumerate(mission.steps) if isinstance(s, FormationStep))
+            positions = np.asarray(start_positions_ne_m, dtype=float).reshape(len(plan.fleet), 2)
+        builder = _Builder(plan, steps, np.asarray(start, dtype=float), positions)
+        first = next(i for i, s in enumerate(steps) if isinstance(s, FormationStep))
         builder.plan_gotos(first)
-        builder.run_formation(first, mission.steps[first])  # in force from time 0
-        for index, step in enumerate(mission.steps):
+        builder.run_formation(first, steps[first])  # in force from time 0
+        for index, step in enumerate(steps):
             builder.step_start_s.append(float(builder.t))
             if isinstance(step, FormationStep) and index != first:
                 builder.run_formation(index, step)

@@ -25,6 +25,7 @@ from groundstation.engine.state import Event
 from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.headless import emulated
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission
 from groundstation.server.endpoint import claim_socket_path
 from groundstation.server.protocol import (
@@ -180,7 +181,7 @@ class ControlServer:
             self._watch.attached()
             try:
                 events, last = self._history.since(-1)
-                writer.write(encode("hello", mission=self._station.mission.name, pid=os.getpid(),
+                writer.write(encode("hello", mission=self._station.plan.name, pid=os.getpid(),
                                     sim_pid=self._sim_pid, events=[event_to_wire(e) for e in events]))  # fmt: skip
                 pusher = asyncio.ensure_future(self._push(writer, 1.0 / rate_hz, last))
                 while line := await reader.readline():
@@ -204,7 +205,7 @@ class ControlServer:
         """Snapshots at the client's rate, with the events since the last one and the commands' availability;
         each sent mid-way between two control ticks, so that building it (~1-2 ms) never delays a tick."""
         station = self._station
-        tick_s = 1.0 / station.mission.rate_hz
+        tick_s = 1.0 / station.plan.rate_hz
         while not writer.is_closing():
             snapshot = station.snapshot()
             events, last = self._history.since(last)
@@ -277,7 +278,7 @@ async def serve(mission: Mission, path: Path, *, log_path: Path | None, exit_whe
 
     limits = mission.limits
     try:
-        async with Station(mission, log_path=log_path, on_event=record) as station:
+        async with Station(flight_plan(mission), log_path=log_path, on_event=record) as station:
             watch = OperatorWatch(station, after_s=limits.no_operator_after_s, action=limits.no_operator_action,
                                   exit_when_idle=exit_when_idle)  # fmt: skip
             async with ControlServer(station, history, watch, path, sim_pid=sim_pid):

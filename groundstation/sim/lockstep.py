@@ -41,6 +41,7 @@ from groundstation.engine.state import Event, MissionResult
 from groundstation.engine.station import Station
 from groundstation.errors import GroundStationError
 from groundstation.headless import with_gcs_ports
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission
 from groundstation.sim.lockstep_link import LockstepLink
 from groundstation.sim.virtual_loop import VirtualTimeLoop, run_virtual
@@ -270,7 +271,7 @@ class Lockstep:
             for name, value in values.items():
                 self.engine.set_param(sid, name, value)
         await self.engine.open()
-        self.station = Station(self.mission, clock=loop.time, on_event=self.events.append,
+        self.station = Station(flight_plan(self.mission), clock=loop.time, on_event=self.events.append,
                                link_factory=LockstepLink, watchdog=False)  # fmt: skip
         self._dt = 1.0 / self.physics_hz
         self._truth_every = max(1, int(self.physics_hz / TRUTH_HZ + 1e-9))

@@ -19,7 +19,7 @@ import numpy as np
 
 from groundstation.core import ControlParams, ControlStep, Obstacles
 from groundstation.engine.state import Role
-from groundstation.mission.convert import control_params, obstacles_ne
+from groundstation.mission.convert import control_params, flight_plan, obstacles_ne
 from groundstation.mission.reference import Reference, SlotAssignment
 from groundstation.mission.schema import Mission
 
@@ -60,7 +60,7 @@ def simulate(mission: Mission, *, rotation: bool = True) -> SimulationResult:
     """Run ``mission`` offline; ``rotation=False`` switches the rotational force off (zeta1 = 0)."""
     settings = mission.simulation
     given = settings.initial_positions_ne_m
-    reference = Reference.from_mission(mission, start_positions_ne_m=None if given is None else np.asarray(given))
+    reference = Reference.from_plan(flight_plan(mission), start_positions_ne_m=None if given is None else np.asarray(given))
     duration = settings.duration_s or reference.duration_s + settings.settle_s
     dt = settings.dt_s
     t = np.arange(int(np.ceil(duration / dt - 1e-9)) + 1) * dt

@@ -15,6 +15,7 @@ import numpy as np
 from groundstation.engine.state import StationSnapshot
 from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.schema import Mission
 from sim_stub import FaultSpec, Swarm, SwarmConfig, VehicleTruth, free_port_blocks
@@ -81,7 +82,7 @@ class Flight:
             )
         )
         self.mission = with_gcs_ports(self.mission, gcs)
-        self.station = Station(self.mission, log_path=self.log_path)
+        self.station = Station(flight_plan(self.mission), log_path=self.log_path)
         try:
             await self.station.__aenter__()
             await self.station.connect()

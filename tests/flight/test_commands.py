@@ -9,13 +9,14 @@ import pytest
 
 from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused
+from groundstation.mission.convert import flight_plan
 from tests.flight.harness import Flight, mission
 
 HOLD = "AUTO.LOITER"
 
 
 def test_commands_say_why_they_do_not_apply_before_connecting() -> None:
-    station = Station(mission("survey-line.yaml"))
+    station = Station(flight_plan(mission("survey-line.yaml")))
     assert station.check("connect") is None
     assert station.check("arm") == "not connected"
     assert station.check("arm", 9) == "no vehicle 9 in this mission"

@@ -10,6 +10,7 @@ import yaml
 
 from groundstation.core import make_formation, pairwise_distances, rotation_ne, slot_positions_ne
 from groundstation.core.assignment import leaders_span, squared_distances
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.reference import REFERENCE_ACCEL_FRACTION, Reference
 from groundstation.mission.schema import FormationStep, Mission
 
@@ -33,7 +34,7 @@ def parse_mission(text: str) -> Mission:
 
 
 def _reference(steps: str) -> Reference:
-    return Reference.from_mission(parse_mission(FLEET + "steps:\n" + steps))
+    return Reference.from_plan(flight_plan(parse_mission(FLEET + "steps:\n" + steps)))
 
 
 ACCEL = 3.0 * REFERENCE_ACCEL_FRACTION  # the default max_accel_mps2 (3 m/s^2), the share the reference uses
@@ -186,7 +187,7 @@ def test_assignments_permute_the_formation_and_its_stress_to_fleet_order() -> No
     mission = parse_mission(FLEET + "steps:\n  - takeoff\n  - formation: triangle\n  - formation: line\n")
     # vehicle 3 (the follower) near the apex, the leaders near the base: the follower may not take the apex
     start = np.array([[1.0, -3.0], [1.0, 2.0], [1.0, 7.0], [5.3, 2.0]])
-    ref = Reference.from_mission(mission, start_positions_ne_m=start)
+    ref = Reference.from_plan(flight_plan(mission), start_positions_ne_m=start)
     assert len(ref.assignments) == len(ref.formations) == 2
     triangle = make_formation("triangle", 4, 5.0)
     for a, formation in zip(ref.assignments, ref.formations, strict=True):
@@ -206,7 +207,7 @@ def test_assignments_permute_the_formation_and_its_stress_to_fleet_order() -> No
     late = ref.at(ref.duration_s + 1.0)
     assert late.formation_index == 1 and ref.assignment_at(late.t_s) is ref.assignments[1]
     # without start positions, the fleet order is the slot order
-    assert Reference.from_mission(mission).assignments[0].slot_of_vehicle == (0, 1, 2, 3)
+    assert Reference.from_plan(flight_plan(mission)).assignments[0].slot_of_vehicle == (0, 1, 2, 3)
 
 
 def test_turning_a_square_by_a_quarter_moves_no_slot() -> None:
@@ -238,7 +239,7 @@ def test_any_sequence_of_shapes_and_headings_keeps_the_slots_apart() -> None:
             start = rng.uniform(-10.0, 10.0, size=(4, 2)) + [1.0, 2.0]
             if pairwise_distances(start)[np.triu_indices(4, 1)].min() >= 2.0:
                 break
-        ref = Reference.from_mission(mission.model_copy(update={"steps": steps}), start_positions_ne_m=start)
+        ref = Reference.from_plan(flight_plan(mission.model_copy(update={"steps": steps})), start_positions_ne_m=start)
         for previous, a in itertools.pairwise(ref.assignments):
             turns += abs(abs(a.heading_rad - previous.heading_rad) - np.pi) < 1e-9
             assert a.clear and a.closest_m >= 2.0

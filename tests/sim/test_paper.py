@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from groundstation.core import make_formation, pairwise_distances
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.reference import Reference
 from groundstation.sim import SimulationResult, simulate
@@ -45,7 +46,7 @@ def test_no_two_vehicles_come_closer_than_200_m(run: SimulationResult) -> None:
 
 def test_the_triangle_to_line_change_keeps_the_order() -> None:
     mission = load_mission(PAPER)
-    reference = Reference.from_mission(mission, start_positions_ne_m=mission.simulation.initial_positions_ne_m)
+    reference = Reference.from_plan(flight_plan(mission), start_positions_ne_m=mission.simulation.initial_positions_ne_m)
     triangle, line = reference.assignments
     assert triangle.slot_of_vehicle == line.slot_of_vehicle == (0, 1, 2, 3, 4, 5)  # from Table 2: i on slot i
     assert (triangle.shape, line.shape) == ("triangle", "line")
@@ -60,7 +61,7 @@ def test_the_triangle_to_line_change_keeps_the_order() -> None:
 
 def test_the_formation_flies_on_without_stopping_from_the_first_goto_to_the_target() -> None:
     """The three gotos continue each other (the line change does not wait; the turn starts with its arc)."""
-    reference = Reference.from_mission(load_mission(PAPER))
+    reference = Reference.from_plan(flight_plan(load_mission(PAPER)))
     np.testing.assert_allclose(reference.step_start_speed_mps, [0, 0, 0, 45, 45, 45, 0], atol=1e-9)
     t = np.arange(0.0, reference.duration_s, 0.05)
     speed = np.linalg.norm(reference.sample(t).center_vel_ne_mps, axis=1)

@@ -10,6 +10,7 @@ import pytest
 from groundstation.engine.failsafe import FailsafeMonitor
 from groundstation.engine.state import LinkStatus
 from groundstation.link.telemetry import VehicleTelemetry
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from tests.flight.harness import MISSIONS
 
@@ -29,7 +30,7 @@ def tel(sid: int, *, at_s: float, connected: bool = True, battery: float = 90.0,
 
 @pytest.fixture
 def monitor() -> FailsafeMonitor:
-    return FailsafeMonitor(load_mission(MISSIONS / "geofence-corridor.yaml"), IDS, LEADERS)
+    return FailsafeMonitor(flight_plan(load_mission(MISSIONS / "geofence-corridor.yaml")), IDS, LEADERS)
 
 
 SQUARE = np.array([[0, 0, -5], [0, 5, -5], [-5, 0, -5], [-5, 5, -5]], dtype=float)

@@ -1,0 +1,238 @@
+"""The flight plan: a mission as the engine flies it, typed and frozen, built once at the boundary.
+
+The faces (headless ``fly``, ``serve``, the lockstep simulator, the benchmarks) build it from the validated pydantic
+:class:`~groundstation.mission.schema.Mission` with :func:`groundstation.mission.convert.flight_plan`; the engine
+and the mission reference read only this. No defaults live here: every value comes from the schema (or, for the
+control parameters, from ``core.ControlParams`` through it). Names and units are the schema's; positions are
+(north, east) metres in the common NED frame, altitudes metres up above ``altitude_reference``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import ClassVar, Literal
+
+import numpy as np
+
+from groundstation.core import ControlParams, GeodeticOrigin, Geofence, Obstacles, geodetic_to_ned
+from groundstation.core.formation import Role
+from groundstation.core.vehicle_model import VehicleModel
+from groundstation.core.velocity_law import VelocityGains, design_gains
+from groundstation.errors import MissionError
+
+PointNE = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class TakeoffStep:
+    kind: ClassVar[str] = "takeoff"
+    altitude_m: float | None  # None: the mission altitude
+
+
+@dataclass(frozen=True, slots=True)
+class FormationStep:
+    kind: ClassVar[str] = "formation"
+    shape: str
+    spacing_m: float | None  # None: the mission spacing
+    heading_deg: float | None  # None: keep the heading in force
+    transition_s: float | None  # None: limits.transition_s
+    wait: bool  # the change takes mission time (False: it is flown during the next goto)
+
+
+@dataclass(frozen=True, slots=True)
+class GotoStep:
+    kind: ClassVar[str] = "goto"
+    waypoints_ne_m: tuple[PointNE, ...]
+    speed_mps: float
+    corner_radius_m: float
+    face_path: bool
+
+
+@dataclass(frozen=True, slots=True)
+class HoldStep:
+    kind: ClassVar[str] = "hold"
+    duration_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class LandStep:
+    kind: ClassVar[str] = "land"
+
+
+@dataclass(frozen=True, slots=True)
+class RtlStep:
+    kind: ClassVar[str] = "rtl"
+
+
+Step = TakeoffStep | FormationStep | GotoStep | HoldStep | LandStep | RtlStep
+STEP_TYPES: dict[str, type] = {t.kind: t for t in (TakeoffStep, FormationStep, GotoStep, HoldStep, LandStep, RtlStep)}
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedVehicle:
+    system_id: int
+    connection: str  # MAVSDK 4 spelling
+    role: Role
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedObstacle:
+    """A vertical cylinder, placed by (north_m, east_m) or by (lat_deg, lon_deg) around the origin."""
+
+    north_m: float | None
+    east_m: float | None
+    lat_deg: float | None
+    lon_deg: float | None
+    collision_radius_m: float
+    influence_radius_m: float
+
+    @property
+    def local(self) -> bool:
+        return self.north_m is not None and self.east_m is not None
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyLimits:
+    """The schema's ``limits`` but the station process's no-operator watch (see ``missions/README.md``): m/s,
+    m/s^2, metres, seconds, percent."""
+
+    max_speed_mps: float
+    min_speed_mps: float
+    max_accel_mps2: float
+    min_separation_m: float
+    estimate_margin_m: float
+    separation_influence_m: float | None
+    obstacle_margin_m: float
+    min_altitude_m: float
+    max_altitude_m: float
+    stale_after_s: float
+    lost_after_s: float
+    low_battery_pct: float
+    transition_s: float
+    settle_error_m: float
+    settle_timeout_s: float
+    land_after_failure_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleResponse:
+    """The schema's ``vehicle`` section: PX4's velocity loop gains, drag, lags (seconds), acceleration limit and
+    the one-way link latency (seconds)."""
+
+    vel_p_acc: float
+    vel_i_acc: float
+    vel_d_acc: float
+    drag_per_s: float
+    attitude_lag_s: float
+    dead_time_s: float
+    max_accel_mps2: float
+    latency_s: float
+    phase_margin_deg: float
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """Everything the engine needs of a mission. ``fence_polygon_ne`` / ``fence_radius_m``: the geofence as the
+    operator's views draw it (``geofence``: as the core checks it, with the altitude band; None: no fence)."""
+
+    name: str
+    fleet: tuple[PlannedVehicle, ...]
+    steps: tuple[Step, ...]
+    altitude_m: float
+    altitude_reference: Literal["home", "origin"]
+    spacing_m: float
+    rate_hz: float
+    start_center_ne_m: PointNE
+    origin: GeodeticOrigin | None  # None: the first vehicle's home
+    control: ControlParams
+    vehicle: VehicleResponse
+    limits: SafetyLimits
+    obstacles: tuple[PlannedObstacle, ...]
+    geofence: Geofence | None
+    fence_polygon_ne: tuple[PointNE, ...]
+    fence_radius_m: float | None
+    signing_key: bytes | None = field(repr=False)  # MAVLink 2 signing key of every link; None: unsigned
+
+    @property
+    def system_ids(self) -> tuple[int, ...]:
+        return tuple(v.system_id for v in self.fleet)
+
+    @property
+    def leader_indices(self) -> tuple[int, ...]:
+        """Slots (0-based fleet indices) of the leaders."""
+        return tuple(i for i, v in enumerate(self.fleet) if v.role is Role.LEADER)
+
+    @cached_property
+    def vehicle_model(self) -> VehicleModel:
+        """The station's model of the vehicles' velocity response (its latency is the round trip: command up,
+        telemetry down)."""
+        v = self.vehicle
+        return VehicleModel(vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc,
+                            drag_per_s=v.drag_per_s, attitude_lag_s=v.attitude_lag_s, dead_time_s=v.dead_time_s,
+                            max_accel_mps2=v.max_accel_mps2, latency_s=2 * v.latency_s)  # fmt: skip
+
+    @cached_property
+    def gains(self) -> VelocityGains:
+        """The live law's gains for the vehicle model (whose response includes the dead time and the link round
+        trip; the loop adds half a tick); the feed-forward previews the dead time and the uplink latency."""
+        v = self.vehicle
+        return design_gains(
+            self.vehicle_model.frequency_response,
+            vel_p_acc=v.vel_p_acc, vel_i_acc=v.vel_i_acc, vel_d_acc=v.vel_d_acc, drag_per_s=v.drag_per_s,
+            preview_s=v.dead_time_s + v.latency_s, loop_delay_s=0.5 / self.rate_hz, telemetry_delay_s=v.latency_s,
+            phase_margin_deg=v.phase_margin_deg,
+        )  # fmt: skip
+
+    def obstacles_ne(self, origin: GeodeticOrigin | None = None) -> Obstacles:
+        """The obstacles in the common frame; lat/lon ones are placed around ``origin`` (default: the plan's)."""
+        return place_obstacles(self.obstacles, origin or self.origin)
+
+
+def place_obstacles(obstacles: tuple[PlannedObstacle, ...], origin: GeodeticOrigin | None) -> Obstacles:
+    """The obstacles in the common frame; lat/lon ones around ``origin`` (MissionError when there is none)."""
+    centers = []
+    for o in obstacles:
+        if o.local:
+            centers.append((o.north_m, o.east_m))
+        else:
+            if origin is None:
+                raise MissionError("an obstacle in lat/lon needs an origin", field="origin",
+                                   expected="origin: {lat_deg, lon_deg, alt_m}")
+            centers.append(tuple(geodetic_to_ned(o.lat_deg, o.lon_deg, origin.alt_m, origin)[:2]))
+    return Obstacles(
+        np.array(centers, dtype=float).reshape(-1, 2),
+        np.array([o.collision_radius_m for o in obstacles], dtype=float),
+        np.array([o.influence_radius_m for o in obstacles], dtype=float),
+    )
+
+
+def start_problem(plan: FlightPlan, positions_ne_m: np.ndarray, obstacles: Obstacles,
+                  tolerance_m: float = 0.0) -> str | None:
+    """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
+    two vehicles closer than ``limits.min_separation_m + limits.estimate_margin_m``, or one within an obstacle's
+    collision radius plus ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's
+    layout, the station of the vehicles' real positions before it arms.
+
+    Why the estimate margin: PX4's take-off (AUTO.TAKEOFF, which the station cannot steer) holds each vehicle's
+    *estimated* position, so the truth drifts with the EKF's error; two vehicles 2.7 m apart came 1.55 m apart by
+    the end of the climb in the Monte Carlo (seed 1, trial 184), two 2.0 m apart 1.47 m (seed 2, trial 25). The
+    margin is the one the safety filter keeps in flight for the same errors. ``tolerance_m``: measured positions
+    (the station's) may fall short of the pair distance by this much (GPS scatter at rest)."""
+    pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
+    ids = plan.system_ids
+    need = plan.limits.min_separation_m + plan.limits.estimate_margin_m
+    i, j = np.triu_indices(len(pos), 1)
+    gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
+    close = np.flatnonzero(gaps < need - tolerance_m)
+    if close.size:
+        k = close[np.argmin(gaps[close])]
+        return f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart (less than {need:g} m)"
+    if len(obstacles.centers_ne_m):
+        gap = np.linalg.norm(pos[:, None, :] - obstacles.centers_ne_m, axis=-1)
+        inside = np.argwhere(gap < obstacles.collision_radius_m + plan.limits.obstacle_margin_m)
+        if len(inside):
+            v, m = inside[0]
+            return f"vehicle {ids[v]} starts {gap[v, m]:.1f} m from obstacle {m} (within its collision radius " \
+                   f"{obstacles.collision_radius_m[m]:g} m + limits.obstacle_margin_m)"
+    return None
