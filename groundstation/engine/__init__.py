@@ -2,7 +2,9 @@
 guidance, the failsafes, the mission runner, the snapshots and the flight log. Its faces (headless ``fly``, the
 station process ``serve``, the lockstep simulator) build it; the TUI only talks to the station process.
 
-Modules: ``station`` (commands, lifecycle, the tick), ``commands`` (the :class:`Command` enum and its one
+Modules: ``station`` (commands, lifecycle, the tick's shell: telemetry in, setpoints and actions out), ``tick``
+(the pure :class:`ControlTick`: time, telemetry and formation state -> setpoints, failsafe actions, frame),
+``commands`` (the :class:`Command` enum and its one
 ``availability`` rule), ``runner`` (mission steps, through the small ``MissionHost`` protocol: it never imports
 the station), ``guidance`` (reference + pure core -> setpoints), ``failsafe`` (pure decisions), ``loop``
 (fixed-rate schedule + watchdog), ``snapshots`` / ``state`` (what is published), ``flightlog``,

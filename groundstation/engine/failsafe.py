@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Iterable, Mapping
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,7 +132,7 @@ class FailsafeMonitor:
         now_s: float,
         telemetry: Mapping[int, VehicleTelemetry],
         pos_ned_m: np.ndarray,
-        streaming: set[int],
+        streaming: AbstractSet[int],
         formation_active: bool,
         commanded_mps: np.ndarray | None = None,
     ) -> list[FailsafeAction]:
@@ -147,7 +148,7 @@ class FailsafeMonitor:
         return actions
 
     def predicted(self, min_pair_m: float, pair: tuple[int, int] | None, feasible: bool,
-                  streaming: set[int]) -> list[FailsafeAction]:  # fmt: skip
+                  streaming: AbstractSet[int]) -> list[FailsafeAction]:  # fmt: skip
         """Separation by prediction: ``pair`` (system ids) whose predicted closest approach on the safety
         filter's braking plan is under the minimum, with no safe command left (``feasible`` False), stops."""
         if feasible or pair is None or not min_pair_m < self._limits.min_separation_m:
@@ -155,7 +156,7 @@ class FailsafeMonitor:
         return list(self._pair_stop(*pair, f"predicted {min_pair_m:.2f} m apart on their braking plan",
                                     streaming))  # fmt: skip
 
-    def _pair_stop(self, i: int, j: int, why: str, streaming: set[int]) -> Iterable[FailsafeAction]:
+    def _pair_stop(self, i: int, j: int, why: str, streaming: AbstractSet[int]) -> Iterable[FailsafeAction]:
         """The members of the pair flying in the formation stop (a leader among them: all); a pair of which
         neither is in the formation is only reported (the station commands neither)."""
         pair = frozenset((i, j))
@@ -176,7 +177,7 @@ class FailsafeMonitor:
                 yield FailsafeAction(FailsafeKind.HOLD_VEHICLE, k, f"{text}: the pair stops{why_out}", level="error")
 
     def restrict(
-        self, cmd_ned_mps: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, streaming: set[int]
+        self, cmd_ned_mps: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, streaming: AbstractSet[int]
     ) -> list[FailsafeAction]:
         """Geofence: vehicles about to leave the fence with their measured or commanded velocity hold."""
         if self.fence is None:
@@ -208,7 +209,7 @@ class FailsafeMonitor:
         sid: int,
         tel: VehicleTelemetry | None,
         now_s: float,
-        streaming: set[int],
+        streaming: AbstractSet[int],
         formation_active: bool,
         commanded_mps: float,
     ) -> Iterable[FailsafeAction]:
@@ -284,7 +285,7 @@ class FailsafeMonitor:
         self,
         pos_ned_m: np.ndarray,
         telemetry: Mapping[int, VehicleTelemetry],
-        streaming: set[int],
+        streaming: AbstractSet[int],
         formation_active: bool,
     ) -> Iterable[FailsafeAction]:
         flying = [k for k, sid in enumerate(self._ids)

@@ -4,9 +4,11 @@ Built from a :class:`~groundstation.mission.plan.FlightPlan` (the face converts 
 factory. Callers (CLI, station process, tests) only call the commands below and read :meth:`Station.snapshot`; no
 control logic lives in them. Every command either succeeds or raises :class:`CommandRefused`, and emits an :class:`Event` either way.
 
-Each tick (:meth:`Station._tick`, synchronous, never awaits a vehicle): one snapshot of the cached telemetry,
-link failsafes, then -- while flying in formation -- the guidance step (mission reference + pure core) gives NED
-velocity setpoints, the station failsafes zero or drop some of them, and they go out with the link's nowait send.
+Each tick (:meth:`Station._tick`, synchronous, never awaits a vehicle) is a thin shell around the pure
+:class:`~groundstation.engine.tick.ControlTick`: it reads one snapshot of the cached telemetry, calls the tick
+(link failsafes; while flying in formation the guidance step and the station failsafes), sends its NED velocity
+setpoints with the link's nowait send, and applies its failsafe actions (events, formation membership, vehicle
+commands as owned tasks).
 A watchdog thread stops everyone if the ticks stop (see :mod:`groundstation.engine.loop`).
 """
 
@@ -16,7 +18,7 @@ import asyncio
 import collections
 import contextlib
 import time
-from collections.abc import Awaitable, Callable, Iterable
+from collections.abc import Awaitable, Callable, Iterable, Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Self
@@ -26,12 +28,13 @@ import numpy as np
 from groundstation.engine.commands import Command, Situation, availability, link_lost
 from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
 from groundstation.engine.flightlog import FlightLogWriter
-from groundstation.engine.guidance import Guidance, GuidanceOutput
+from groundstation.engine.guidance import Guidance
 from groundstation.engine.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.engine.response_monitor import ResponseMonitor
 from groundstation.engine.runner import LANDED_TIMEOUT_S, MissionRunner
 from groundstation.engine.snapshots import Scene, TickFrame, build_snapshot, max_finite
-from groundstation.engine.state import RUNNING, Event, LinkStatus, MissionResult, StationSnapshot
+from groundstation.engine.state import RUNNING, Event, MissionResult, StationSnapshot
+from groundstation.engine.tick import ControlTick, TickInput, fleet_rows, membership_after
 from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
 from groundstation.mission.plan import FlightPlan, start_problem
@@ -97,19 +100,13 @@ class Station:
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
         self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
-        self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
         self._stall_pending: tuple[float, float] | None = None
         self._runner = MissionRunner(self, plan)
-        self._assignment_logged = ""
-        self._response = ResponseMonitor(self._ids, self._guidance.vehicle_model, self._loop.period_s)
-        self._telemetry: dict[int, VehicleTelemetry] = {}
-        self._last_tick_s: float | None = None
-        self._max_formation_error_m: float | None = None
-        self._frame = TickFrame(
-            self._clock(), {}, tuple(LinkStatus.NOT_CONNECTED for _ in self._ids), (None,) * len(self._ids),
-            self._guidance.sample.slots_ne_m, None, self._guidance.formation_name, self._guidance.spacing_m,
-            self._guidance.heading_deg, False, None)  # fmt: skip
+        response = ResponseMonitor(self._ids, self._guidance.vehicle_model, self._loop.period_s)
+        self._control = ControlTick(plan, self._ids, self._guidance, self._failsafe, response)
+        self._telemetry: Mapping[int, VehicleTelemetry] = {}
+        self._frame = self._control.idle_frame(self._clock())
         self._snapshot_of: TickFrame | None = None
         self._snapshot: StationSnapshot | None = None
 
@@ -280,15 +277,6 @@ class Station:
         if self.plan.altitude_reference == "home" or t.pos_ned_m is None or t.height_m is None:
             return 0.0
         return -float(t.pos_ned_m[2]) - t.height_m
-
-    def _altitude_base_down_m(self, pos_ned_m: np.ndarray) -> np.ndarray:
-        """(N,) common-frame down of each vehicle's altitude zero: its home (``home``; 0 where not measured yet)
-        or the shared origin (``origin``: zeros)."""
-        if self.plan.altitude_reference == "origin":
-            return np.zeros(len(self._ids))
-        heights = np.array([np.nan if (t := self._telemetry.get(i)) is None or t.height_m is None else t.height_m
-                            for i in self._ids])  # fmt: skip
-        return np.nan_to_num(pos_ned_m[:, 2] + heights)
 
     async def start_formation(self) -> None:
         """Stream formation setpoints, then switch every vehicle to OFFBOARD (confirmed from telemetry)."""
@@ -523,131 +511,50 @@ class Station:
 
     def _positions(self) -> np.ndarray:
         """(N, 3) common NED positions in slot order; NaN rows where unknown."""
-        return self._rows("pos_ned_m")
+        return fleet_rows(self._telemetry, self._ids, "pos_ned_m")
 
     def _velocities(self) -> np.ndarray:
         """(N, 3) NED velocities in slot order; NaN rows where unknown."""
-        return self._rows("vel_ned_mps")
-
-    def _rows(self, field: str) -> np.ndarray:
-        rows = [getattr(self._telemetry[i], field, None) if i in self._telemetry else None for i in self._ids]
-        return np.array([[np.nan] * 3 if r is None else r for r in rows], dtype=float)
+        return fleet_rows(self._telemetry, self._ids, "vel_ned_mps")
 
     def _tick(self, tick: Tick) -> None:
+        """The shell of :class:`ControlTick`: read the telemetry, run the tick, send its setpoints (nowait), record
+        its events, apply its failsafe actions, keep its frame and log it."""
         now = self._clock()
-        dt = tick.period_s if self._last_tick_s is None else min(now - self._last_tick_s, 5 * tick.period_s)
-        self._last_tick_s = now
         if self._connected:
             self._telemetry = self.link.all_telemetry()
         if self._stall_pending is not None:
             self._report_stall(now)
-        pos, vel = self._positions(), self._velocities()
-        actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active,
-                                        self._cmd_speed_mps)  # fmt: skip
-        out = None
-        commanded, self._cmd_speed_mps = self._cmd_speed_mps, np.zeros(len(self._ids))
-        if self._formation_active:
-            base_down = self._altitude_base_down_m(pos)
-            self._guidance.altitude_base_down_m = base_down
-            # altitudes above the mission's reference, for the fence's altitude band
-            pos_alt = pos - np.column_stack((np.zeros((len(pos), 2)), base_down))
-            active = np.array([i in self._streaming for i in self._ids])
-            ages = np.array([self._failsafe.age_s(self._telemetry.get(i), now, float(commanded[k]))
-                             for k, i in enumerate(self._ids)])  # fmt: skip
-            out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
-            cmd = out.vel_ned_mps.copy()
-            if out.safety is not None:
-                pair = out.safety.closest_pair
-                ids = None if pair is None else tuple(self._ids[out.safety_rows[k]] for k in pair)
-                actions += self._failsafe.predicted(
-                    out.safety.min_pair_distance_m, ids,
-                    out.safety.feasible, self._streaming)  # fmt: skip
-            actions += self._failsafe.restrict(cmd, pos_alt, vel, self._streaming)
-            # whoever a failsafe stops gets a zero setpoint first (MAVSDK resends the last one on its own)
-            for action in actions:
-                if action.kind is FailsafeKind.HOLD_ALL:
-                    cmd[:] = 0.0
-                elif action.kind is not FailsafeKind.NOTE:
-                    cmd[self._ids.index(action.system_id)] = 0.0
-            self._cmd_speed_mps = np.where(active, np.hypot(cmd[:, 0], cmd[:, 1]), 0.0)
-            for k, sid in enumerate(self._ids):
-                if sid in self._streaming:
-                    self.link.send_velocity_ned_nowait(
-                        sid, (cmd[k, 0], cmd[k, 1], cmd[k, 2]), float(out.yaw_deg[k])
-                    )
-            self._track_formation_error(out.slot_error_m, active)
-            assignment = self._guidance.assignment_text()
-            if assignment != self._assignment_logged:  # which vehicle flies which slot, and the stress used
-                self._assignment_logged = assignment
-                self._emit("formation", f"assignment {assignment}")
-            for sid, text in self._response.update(vel[:, :2], cmd[:, :2], active):
-                self._emit("formation", text, system_id=sid, level="warning")
-        for action in actions:
+        out = self._control(TickInput(now, tick.period_s, tick.lateness_s, self._telemetry,
+                                      frozenset(self._streaming), self._formation_active, self._runner.advancing))  # fmt: skip
+        for setpoint in out.setpoints:
+            self.link.send_velocity_ned_nowait(setpoint.system_id, setpoint.vel_ned_mps, setpoint.yaw_deg)
+        for event in out.events:
+            self._emit(event.kind, event.text, system_id=event.system_id, level=event.level)
+        for action in out.actions:
             self._apply_failsafe(action)
-        self._frame = frame = self._tick_frame(now, out)
+        self._frame = replace(out.frame, setpoint_age_s=tuple(
+            self.link.setpoint_age_s(i) if i in self._streaming else None for i in self._ids))  # fmt: skip
         if self._log is not None:
-            self._log.tick(
-                now,
-                ids=self._ids,
-                pos_ned_m=pos,
-                vel_ned_mps=vel,
-                cmd_ned_mps=None if out is None else cmd,
-                slots_ned_m=frame.slots_ne_m,
-                formation=frame.formation,
-                streaming=sorted(self._streaming),
-                min_separation_m=frame.min_separation_m,
-                formation_error_m=None if out is None else max_finite(out.slot_error_m),
-                lateness_s=tick.lateness_s,
-                response_lag_s=frame.response_lag_s,
-            )
-
-    def _tick_frame(self, now: float, out: GuidanceOutput | None) -> TickFrame:
-        g = self._guidance
-        return TickFrame(
-            time_s=now,
-            telemetry=self._telemetry,
-            links=tuple(self._failsafe.status(i) for i in self._ids),
-            setpoint_age_s=tuple(
-                self.link.setpoint_age_s(i) if i in self._streaming else None for i in self._ids
-            ),
-            slots_ne_m=g.sample.slots_ne_m,
-            slot_error_m=None if out is None else out.slot_error_m,
-            formation=g.formation_name,
-            spacing_m=g.spacing_m,
-            heading_deg=g.heading_deg,
-            formation_active=self._formation_active,
-            min_separation_m=self._failsafe.min_separation_now_m,
-            response_lag_s=self._response.latest.lag_s,
-            formation_settled=out is not None and out.undisturbed and self._runner.advancing and g.settled(),
-            reference_speed_mps=0.0 if out is None else float(np.hypot(*out.sample.center_vel_ne_mps)),
-        )
-
-    def _track_formation_error(self, slot_error_m: np.ndarray, active: np.ndarray) -> None:
-        """Largest formation error seen while the mission holds a settled formation (not during transitions)."""
-        if not self._runner.advancing:
-            return
-        err = max_finite(slot_error_m[active])
-        if err is not None and self._guidance.settled():
-            self._max_formation_error_m = max(err, self._max_formation_error_m or 0.0)
+            self._log.tick(now, **out.log)
 
     def _apply_failsafe(self, action: FailsafeAction) -> None:
-        """Turn one failsafe decision into an Event and (owned, background) vehicle commands."""
+        """Turn one failsafe decision into an Event, the formation membership it leaves (``membership_after``) and
+        (owned, background) vehicle commands."""
         self._emit("failsafe", action.text, system_id=action.system_id, level=action.level)
-        sid = action.system_id
-        if sid is not None and action.kind is not FailsafeKind.NOTE and sid in self._streaming and self._runner.state in RUNNING:
+        sid, kind = action.system_id, action.kind
+        if sid is not None and kind is not FailsafeKind.NOTE and sid in self._streaming and self._runner.state in RUNNING:
             self._left.setdefault(sid, action.text)
-        if action.kind is FailsafeKind.LEFT and sid is not None:  # left by itself: it keeps what it does, the others go on
-            self._streaming.discard(sid)
-        elif action.kind in (FailsafeKind.DROP, FailsafeKind.HOLD_VEHICLE) and sid is not None:  # its uplink may still work: hold it
-            self._streaming.discard(sid)
+        streaming, flying = membership_after(action, frozenset(self._streaming), self._formation_active)
+        if flying != self._formation_active:  # a fleet hold: no more setpoints from the next tick on
+            self._formation_off(action.text)
+            self._spawn(self._failsafe_hold_all(action.text), "hold all")
+        self._streaming = set(streaming)
+        if kind in (FailsafeKind.DROP, FailsafeKind.HOLD_VEHICLE) and sid is not None:  # its uplink may still work
             if not self._failsafe.own_action(sid, self._telemetry.get(sid)):
                 self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
-        elif action.kind is FailsafeKind.LAND_VEHICLE and sid is not None:
-            self._streaming.discard(sid)
+        elif kind is FailsafeKind.LAND_VEHICLE and sid is not None:
             self._spawn(self.link.land(sid), f"land vehicle {sid}")
-        elif action.kind is FailsafeKind.HOLD_ALL and self._formation_active:
-            self._formation_off(action.text)  # no more setpoints from the next tick on
-            self._spawn(self._failsafe_hold_all(action.text), "hold all")
 
     def _formation_off(self, reason: str) -> set[int]:
         """No more formation setpoints from now on; returns who was streaming. ``reason`` ends a mission step."""
@@ -823,7 +730,7 @@ class Station:
 
     def mission_result(self) -> MissionResult:
         return replace(self._runner.result(), min_separation_m=self._failsafe.min_separation_seen_m,
-                       max_formation_error_m=self._max_formation_error_m)  # fmt: skip
+                       max_formation_error_m=self._control.max_formation_error_m)  # fmt: skip
 
     # -- events and snapshots ------------------------------------------------------------------------------
 
