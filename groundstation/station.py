@@ -559,19 +559,23 @@ class Station:
                    + (f"; {_plural_ids(own)} keep landing/returning" if own else ""), level="warning")  # fmt: skip
 
     async def _stop_streaming_into_hold(self, reason: str) -> None:
-        """Formation off; every vehicle that is in OFFBOARD goes to HOLD (not one on its own safety action).
-        Never leaves stale setpoints."""
+        """Formation off; every armed vehicle that is in OFFBOARD goes to HOLD (not one on its own safety action;
+        not one disarmed on the ground, which PX4 shows in OFFBOARD again after landing). Never leaves stale
+        setpoints."""
         streaming = self._formation_off(reason)
         fresh = self.link.all_telemetry()
-        ids = [i for i in self._ids if (i in streaming or fresh[i].flight_mode == "OFFBOARD")
+        ids = [i for i in self._ids if (i in streaming or fresh[i].flight_mode == "OFFBOARD") and fresh[i].armed
                and not self._failsafe.own_action(i, fresh[i])]  # fmt: skip
         if not ids:
             return
         results = await self.link.for_all(self.link.stop_offboard, ids)
         bad = sorted(i for i, e in results.items() if e is not None)
-        if bad:
-            await self.link.for_all(self.link.hold, bad)
-        self._emit("command", f"{reason}: vehicles {', '.join(map(str, ids))} stopped into hold")
+        unheard = sorted(i for i, e in (await self.link.for_all(self.link.hold, bad)).items() if e is not None)
+        held = [i for i in ids if i not in unheard]
+        if held:
+            self._emit("command", f"{reason}: {_plural_ids(held)} stopped into hold")
+        if unheard:
+            self._emit("command", f"{reason}: {_plural_ids(unheard)} did not confirm hold", level="warning")
 
     # -- the tick ------------------------------------------------------------------------------------------
 
