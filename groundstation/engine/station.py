@@ -125,8 +125,8 @@ class Station:
                 mission=self.plan.name,
                 fleet=self._ids,
                 obstacles=self._guidance.obstacles,
-                geofence_ned_m=self._failsafe.fence_polygon_ne,
-                geofence_radius_m=self._failsafe.fence_radius_m,
+                geofence_ned_m=self.plan.fence_polygon_ne,
+                geofence_radius_m=self.plan.fence_radius_m,
                 min_separation_m=self.plan.limits.min_separation_m,
             )
         self._spawn(self._loop.run(), "control loop")
@@ -199,9 +199,9 @@ class Station:
         return self._frame.slot_error_m
 
     def _scene(self) -> Scene:
-        g, f = self._guidance, self._failsafe
+        g, p = self._guidance, self.plan
         return Scene(tuple(self._ids), frozenset(self._leaders), g.path_ne_tuple(), g.obstacles,
-                     f.fence_polygon_ne, f.fence_radius_m, self.plan.altitude_reference == "home")  # fmt: skip
+                     p.fence_polygon_ne, p.fence_radius_m, p.altitude_reference == "home")  # fmt: skip
 
     def reset_statistics(self) -> None:
         """Start a fresh window for the loop figures in :meth:`snapshot` (benchmarks, after take-off)."""
