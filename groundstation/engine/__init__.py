@@ -1,14 +1,15 @@
-"""The engine: one :class:`~groundstation.engine.station.Station` composing the link, the fixed-rate loop, the
-guidance, the failsafes, the mission runner, the snapshots and the flight log. Its faces (headless ``fly``, the
-station process ``serve``, the lockstep simulator) build it; the TUI only talks to the station process.
+"""The engine: one :class:`~groundstation.engine.station.Station` composing what it is given (a
+:class:`~groundstation.mission.plan.FlightPlan`, a link factory, a clock) with the parts it owns: the fixed-rate
+loop, the control tick (guidance, failsafes, response monitor), the mission runner, the snapshots and the flight
+log. Its faces (headless ``fly``, the station process ``serve``, the lockstep simulator) build it; the TUI only
+talks to the station process.
 
 Modules: ``station`` (commands, lifecycle, the tick's shell: telemetry in, setpoints and actions out), ``tick``
 (the pure :class:`ControlTick`: time, telemetry and formation state -> setpoints, failsafe actions, frame),
-``commands`` (the :class:`Command` enum and its one
-``availability`` rule), ``runner`` (mission steps, through the small ``MissionHost`` protocol: it never imports
-the station), ``guidance`` (reference + pure core -> setpoints), ``failsafe`` (pure decisions), ``loop``
-(fixed-rate schedule + watchdog), ``snapshots`` / ``state`` (what is published), ``flightlog``,
-``response_monitor``.
+``commands`` (the :class:`Command` enum and its one ``availability`` rule), ``runner`` (mission steps, through the
+small ``MissionHost`` protocol: it never imports the station), ``guidance`` (reference + pure core ->
+setpoints), ``failsafe`` (pure decisions), ``loop`` (fixed-rate schedule + watchdog), ``snapshots`` / ``state``
+(what is published), ``flightlog``, ``response_monitor``.
 
 Threads and processes (who owns what):
 
@@ -17,8 +18,9 @@ Threads and processes (who owns what):
   the flight log. Only this thread reads or writes engine state; commands from clients arrive as coroutines on
   it (the server runs on the same loop).
 - **The watchdog thread** (``loop.Watchdog``) only reads the loop's last tick time and, when ticks stop, calls
-  ``Station._on_stall``: it records the stall (one tuple assignment, reported by the next tick) and calls the
-  link's ``halt_from_thread``, which never touches the asyncio loop (the loop may be what is stuck).
+  ``Station._on_stall``: it records the stall (one tuple assignment, reported by the next tick), reads who is
+  streaming and calls the link's ``halt_from_thread`` for them, which never needs the asyncio loop (the loop may
+  be what is stuck).
 - **The relay thread** (``link.relay``) owns the field sockets and forwards MAVLink between them and MAVSDK's
   private ports; it reports to the engine only through ``loop.call_soon_threadsafe`` (events).
 - **MAVSDK's threads** (its native library, its callbacks, and the loop's default executor running blocking

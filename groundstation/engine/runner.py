@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 from groundstation.engine.state import RUNNING, MissionResult
 from groundstation.errors import GroundStationError
-from groundstation.mission.plan import FlightPlan, LandStep, RtlStep, TakeoffStep
+from groundstation.mission.plan import FlightPlan, LandStep, RtlStep, Step, TakeoffStep
 
 LANDED_TIMEOUT_S = 60.0
 
@@ -33,7 +33,7 @@ class MissionHost(Protocol):
     async def mission_failed(self, reason: str) -> None: ...
 
 
-def step_text(step: Any) -> str:
+def step_text(step: Step) -> str:
     """Human text of one step: ``takeoff 5 m``, ``formation triangle``, ``goto 2 waypoints``, ``hold 5 s``."""
     if isinstance(step, TakeoffStep):
         return "takeoff" + (f" {step.altitude_m:g} m" if step.altitude_m else "")
