@@ -181,9 +181,12 @@ def limits_from_params(params: Sequence[Mapping[str, float]], responses: Sequenc
 
 
 def _limit_norm_xy(v: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """Scale the (N, 2) rows of v down to a norm of at most limit (N,)."""
+    """Scale the (N, 2) rows of v down to a norm of at most limit (N,) (v itself when none is over)."""
     norm = np.hypot(v[:, 0], v[:, 1])
-    scale = np.where(norm > limit, limit / np.maximum(norm, 1e-9), 1.0)
+    over = norm > limit
+    if not over.any():
+        return v
+    scale = np.where(over, limit / np.maximum(norm, 1e-9), 1.0)
     return v * scale[:, None]
 
 
@@ -220,46 +223,75 @@ def _fast(state: KinematicState, target: np.ndarray, limits: Limits, dt_s: float
     return new_vel, state.pos_ned_m + 0.5 * (vel + new_vel) * dt_s, accel
 
 
-def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float):
-    """The "px4" response: new velocity, position, acceleration and loop state (see the module docstring)."""
+class _Px4Gains(NamedTuple):
+    """The px4 loop's constants for one (limits, dt_s): its sub-steps and per-sub-step gains."""
+
+    substeps: int
+    h: float  # sub-step, seconds
+    dead_s: np.ndarray  # (substeps,) age a setpoint must exceed to be in effect at sub-step j (DEAD_TIME_S - j h)
+    att_k: float
+    thr_k: float
+    drag_k: float
+    drag_gain: float
+    arw: np.ndarray  # (N, 1) tracking anti-windup gain 2 / Kp
+    tan_max: np.ndarray  # (N,)
+    rate_step: np.ndarray  # (N,) largest tilt change per sub-step, rad
+
+
+_gains_cache: list[tuple[Limits, float, _Px4Gains]] = []  # the last (limits, dt_s) asked for (a fixed step repeats)
+
+
+def _px4_gains(limits: Limits, dt_s: float) -> _Px4Gains:
+    if _gains_cache and _gains_cache[0][0] is limits and _gains_cache[0][1] == dt_s:
+        return _gains_cache[0][2]
+    substeps = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
+    h = dt_s / substeps
+    drag_k = np.exp(-DRAG_PER_S * h)
+    gains = _Px4Gains(
+        substeps, h, DEAD_TIME_S - np.arange(substeps) * h, 1.0 - np.exp(-h / ATTITUDE_LAG_S),
+        1.0 - np.exp(-h / THRUST_LAG_S), drag_k, (1.0 - drag_k) / DRAG_PER_S,
+        (2.0 / np.maximum(limits.vel_p[:, 0], 1e-6))[:, None], np.tan(limits.tilt_max_rad),
+        limits.tilt_rate_max_rps * h)  # fmt: skip
+    _gains_cache[:] = [(limits, dt_s, gains)]
+    return gains
+
+
+def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float, estimate: np.ndarray):
+    """The "px4" response: new velocity, position, acceleration and loop state (see the module docstring);
+    ``estimate`` is the estimated velocity at the start (truth + error)."""
     n = len(sp_in)
-    rows = np.arange(n)
     # Dead time: push the setpoint when it changed, then read back the one in effect DEAD_TIME_S earlier.
     hist, age = state.sp_hist_mps, state.sp_age_s
-    changed = np.any(sp_in != hist[:, 0], axis=1) | ~np.isfinite(age[:, 0])
+    changed = (sp_in != hist[:, 0]).any(axis=1) | ~np.isfinite(age[:, 0])
     if changed.any():
         hist = _where(changed, np.concatenate([sp_in[:, None], hist[:, :-1]], axis=1), hist)
         age = _where(changed, np.concatenate([np.zeros((n, 1)), age[:, :-1]], axis=1), age)
-    slots = hist.shape[1]
-
-    substeps = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
-    h = dt_s / substeps
-    att_k = 1.0 - np.exp(-h / ATTITUDE_LAG_S)
-    thr_k = 1.0 - np.exp(-h / THRUST_LAG_S)
-    drag_k = np.exp(-DRAG_PER_S * h)
-    drag_gain = (1.0 - drag_k) / DRAG_PER_S
+    g = _px4_gains(limits, dt_s)
+    h, att_k, thr_k, drag_k, drag_gain, arw = g.h, g.att_k, g.thr_k, g.drag_k, g.drag_gain, g.arw
+    # the setpoint in effect at each sub-step (n, substeps, 3)
+    idx = (age[:, None, :] < g.dead_s[None, :, None]).sum(axis=2)
+    sp = hist[np.arange(n)[:, None], np.minimum(idx, hist.shape[1] - 1)]
     kp, ki, kd = limits.vel_p, limits.vel_i, limits.vel_d
-    arw = (2.0 / np.maximum(kp[:, 0], 1e-6))[:, None]
-    tan_max = np.tan(limits.tilt_max_rad)
-    rate_step = limits.tilt_rate_max_rps * h
+    tan_max, rate_step = g.tan_max, g.rate_step
     f_min, f_max = limits.thrust_min_mps2, limits.thrust_max_mps2
 
     pos, vel, integ = state.pos_ned_m.copy(), state.vel_ned_mps, state.vel_int_mps2.copy()
     tilt, thrust, err = state.tilt_rad, state.thrust_mps2, state.vel_err_mps
     accel = _thrust_accel(tilt, thrust)
-    for j in range(substeps):
-        idx = np.minimum((age < DEAD_TIME_S - j * h).sum(axis=1), slots - 1)
-        e = hist[rows, idx] - (vel + err)
+    for j in range(g.substeps):
+        e = sp[:, j] - (estimate if j == 0 else vel + err)
         a_cmd = kp * e + integ - kd * (accel - DRAG_PER_S * vel)
         # PX4 _accelerationControl: attitude from (a_xy, g) within the tilt limit, thrust projected on it.
         a_xy = a_cmd[:, :2]
-        norm = np.maximum(np.hypot(a_xy[:, 0], a_xy[:, 1]), 1e-9)
+        norm = np.maximum(np.hypot(a_cmd[:, 0], a_cmd[:, 1]), 1e-9)
         tan_sp = np.minimum(norm / GRAVITY_MPS2, tan_max)
         cos_sp = 1.0 / np.sqrt(1.0 + tan_sp * tan_sp)
         f_sp = (GRAVITY_MPS2 - a_cmd[:, 2]) / cos_sp
-        # vertical anti-windup at a thrust limit; PX4's tracking anti-windup horizontally
-        e[:, 2] *= ~(((f_sp <= f_min) & (e[:, 2] >= 0)) | ((f_sp >= f_max) & (e[:, 2] <= 0)))
-        f_sp = np.minimum(np.maximum(f_sp, f_min), f_max)
+        low, high = f_sp <= f_min, f_sp >= f_max
+        if low.any() or high.any():
+            # vertical anti-windup at a thrust limit; PX4's tracking anti-windup horizontally
+            e[:, 2] *= ~((low & (e[:, 2] >= 0)) | (high & (e[:, 2] <= 0)))
+            f_sp = np.minimum(np.maximum(f_sp, f_min), f_max)
         # (only while saturated: the produced acceleration may also exceed the command, when climbing)
         produced = f_sp * tan_sp * cos_sp
         unit = a_xy / norm[:, None]
@@ -296,13 +328,17 @@ def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> Ki
         # Auto modes: the setpoint is slew-limited (PX4's trajectory generators); otherwise it is used as is
         # and the shaped setpoint follows the estimated velocity (where an auto mode would start from).
         estimate = vel + state.vel_err_mps
-        shaped = np.zeros(n, dtype=bool) if cmd.shaped is None else cmd.shaped
-        delta = target - shaped_sp
-        delta[:, :2] = _limit_norm_xy(delta[:, :2], limits.acc_hor_mps2 * dt_s)
-        delta[:, 2] = np.minimum(np.maximum(delta[:, 2], -limits.acc_up_mps2 * dt_s), limits.acc_dn_mps2 * dt_s)
-        shaped_sp = _where(shaped, shaped_sp + delta, estimate)
-        sp_in = _where(shaped, shaped_sp, target)
-        out = _px4(state, sp_in, limits, dt_s)
+        if cmd.shaped is not None and cmd.shaped.any():
+            shaped = cmd.shaped
+            delta = target - shaped_sp
+            delta[:, :2] = _limit_norm_xy(delta[:, :2], limits.acc_hor_mps2 * dt_s)
+            delta[:, 2] = np.minimum(np.maximum(delta[:, 2], -limits.acc_up_mps2 * dt_s),
+                                     limits.acc_dn_mps2 * dt_s)  # fmt: skip
+            shaped_sp = _where(shaped, shaped_sp + delta, estimate)
+            sp_in = _where(shaped, shaped_sp, target)
+        else:
+            shaped_sp, sp_in = estimate, target
+        out = _px4(state, sp_in, limits, dt_s, estimate)
         if all_px4:
             new_vel, new_pos, accel, integ, tilt, thrust, hist, age = out
         else:
@@ -320,8 +356,9 @@ def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> Ki
 
     ground = new_pos[:, 2] >= cmd.ground_down_m - GROUND_EPS_M
     ground &= new_vel[:, 2] >= 0.0
-    new_pos[ground, 2] = cmd.ground_down_m[ground]
-    new_vel[ground] = 0.0
+    if ground.any():
+        new_pos[ground, 2] = cmd.ground_down_m[ground]
+        new_vel[ground] = 0.0
     idle = ground | falling  # the loop starts afresh: integrators reset, level attitude
     if idle.any():
         integ, tilt, thrust = integ.copy(), tilt.copy(), thrust.copy()
@@ -335,7 +372,7 @@ def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> Ki
     want = np.where(np.isnan(cmd.yaw_rad), yaw, cmd.yaw_rad)
     err = (want - yaw + np.pi) % (2 * np.pi) - np.pi
     max_step = limits.yaw_rate_max_rps * dt_s
-    new_yaw = yaw + np.where(cmd.motors_on & ~ground, np.clip(err, -max_step, max_step), 0.0)
+    new_yaw = yaw + np.where(cmd.motors_on & ~ground, np.minimum(np.maximum(err, -max_step), max_step), 0.0)
     new_yaw = (new_yaw + np.pi) % (2 * np.pi) - np.pi
     return state._replace(pos_ned_m=new_pos, vel_ned_mps=new_vel, accel_ned_mps2=accel, yaw_rad=new_yaw,
                           on_ground=ground, vel_int_mps2=integ, tilt_rad=tilt, thrust_mps2=thrust,
@@ -390,19 +427,45 @@ def estimate_model(enabled: Sequence[bool]) -> EstimateModel:
                          tau, np.tile(VEL_ERR_BIAS_MPS, (n, 1)), highpass, np.tile(POS_ERR_GAIN_PER_S, (n, 1)))
 
 
+class _EstimateGains(NamedTuple):
+    """advance_estimate's constants for one (model, dt_s)."""
+
+    decay: np.ndarray  # (N, 3) Gauss-Markov decay over dt_s
+    drive: np.ndarray  # (N, 3) its white-noise gain
+    slow_k: np.ndarray  # (N, 1) the slow average's gain
+    pull: np.ndarray  # (N, 3) position error kept over dt_s
+    pos_gain: np.ndarray  # (N, 3) position error per velocity error over dt_s
+
+
+_estimate_cache: list[tuple[EstimateModel, float, _EstimateGains]] = []  # the last (model, dt_s) asked for
+
+
+def _estimate_gains(model: EstimateModel, dt_s: float) -> _EstimateGains:
+    if _estimate_cache and _estimate_cache[0][0] is model and _estimate_cache[0][1] == dt_s:
+        return _estimate_cache[0][2]
+    decay = np.exp(-dt_s / model.tau_s)
+    k = model.pos_gain_per_s
+    pull = np.exp(-k * dt_s)
+    gains = _EstimateGains(decay, model.gm_rms_mps * np.sqrt(1.0 - decay * decay),
+                           (1.0 - np.exp(-dt_s / model.highpass_s))[:, None], pull, (1.0 - pull) / k)
+    _estimate_cache[:] = [(model, dt_s, gains)]
+    return gains
+
+
 def advance_estimate(state: KinematicState, model: EstimateModel, dt_s: float, white: np.ndarray
                      ) -> KinematicState:
     """Advance the estimate errors by dt_s; white (N, 3) are standard normal draws (the caller's random source)."""
-    decay = np.exp(-dt_s / model.tau_s)
-    gm = state.err_gm_mps * decay + model.gm_rms_mps * np.sqrt(1.0 - decay * decay) * white
-    slow_k = (1.0 - np.exp(-dt_s / model.highpass_s))[:, None]
-    slow = state.err_slow_mps + (gm - state.err_slow_mps) * slow_k
+    g = _estimate_gains(model, dt_s)
+    gm = state.err_gm_mps * g.decay + g.drive * white
+    slow = state.err_slow_mps + (gm - state.err_slow_mps) * g.slow_k
     flying = model.enabled & ~state.on_ground
-    gm = _where(flying, gm, np.zeros_like(gm))
-    slow = _where(flying, slow, np.zeros_like(slow))
-    vel_err = _where(flying, model.bias_mps + gm - slow, np.zeros_like(gm))
-    k = model.pos_gain_per_s
-    pull = np.exp(-k * dt_s)
-    pos_err = state.pos_err_m * pull + vel_err * ((1.0 - pull) / k)
-    pos_err = _where(model.enabled, pos_err, np.zeros_like(pos_err))
+    if flying.all():
+        vel_err = model.bias_mps + gm - slow
+    else:
+        gm = _where(flying, gm, np.zeros_like(gm))
+        slow = _where(flying, slow, np.zeros_like(slow))
+        vel_err = _where(flying, model.bias_mps + gm - slow, np.zeros_like(gm))
+    pos_err = state.pos_err_m * g.pull + vel_err * g.pos_gain
+    if not model.enabled.all():
+        pos_err = _where(model.enabled, pos_err, np.zeros_like(pos_err))
     return state._replace(vel_err_mps=vel_err, pos_err_m=pos_err, err_gm_mps=gm, err_slow_mps=slow)
