@@ -78,6 +78,7 @@ class Guidance:
         self._fence = geofence(mission)
         self._safety: tuple[bytes, SafetyFilter] | None = None  # (active mask, its filter)
         self._path = tuple(tuple(map(float, p)) for p in self.mission_reference.path_ne_m())
+        self._assignment_text: tuple[object, str] = (None, "")  # (assignment, its text)
         # (N,) common-frame down of each vehicle's altitude zero (the station sets it; zeros: the shared origin)
         self.altitude_base_down_m = np.zeros(len(mission.fleet))
 
@@ -196,8 +197,10 @@ class Guidance:
     def assignment_text(self) -> str:
         """The slot assignment in force and its stress matrix, for the log."""
         a = self._reference.assignments[self._sample.formation_index]
-        stress = np.array2string(a.stress, precision=3, suppress_small=True, max_line_width=200)
-        return f"{a.shape}: vehicle -> slot {list(a.slot_of_vehicle)}, stress {stress}"
+        if self._assignment_text[0] is not a:  # formatted once per assignment (asked every tick)
+            stress = np.array2string(a.stress, precision=3, suppress_small=True, max_line_width=200)
+            self._assignment_text = (a, f"{a.shape}: vehicle -> slot {list(a.slot_of_vehicle)}, stress {stress}")
+        return self._assignment_text[1]
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
                 *, blend: bool, positions: np.ndarray | None = None) -> None:  # fmt: skip

@@ -533,19 +533,19 @@ class SwarmEngine:
         now = self.now_s() if now_s is None else now_s
         state = self._state
         out = []
-        for i, v in enumerate(self.vehicles):
-            link = self.link[i]
+        time_s = round(now, 4)
+        rows = zip(self.vehicles, self.link, self._reboot_until, state.pos_ned_m.tolist(),
+                   state.vel_ned_mps.tolist(), state.yaw_rad.tolist())  # fmt: skip
+        for v, link, reboot_until, pos, vel, yaw in rows:
             faults = [name for name, on in (
                 ("link_down", link.down), ("packet_loss", bool(link.loss_up_pct or link.loss_down_pct)),
                 ("latency", bool(link.latency_ms or link.jitter_ms)), ("gps_loss", v.faults.gps_lost),
                 ("telemetry_freeze", v.faults.telemetry_frozen), ("refuse_arming", v.faults.arming_refusal is not None),
-                ("rebooting", self._reboot_until[i] is not None),
+                ("rebooting", reboot_until is not None),
                 ("low_battery", v.battery_remaining < float(v.params["BAT_LOW_THR"]))) if on]
             out.append(VehicleTruth(
-                time_s=round(now, 4), system_id=v.system_id,
-                pos_ned_m=tuple(float(c) for c in state.pos_ned_m[i]),
-                vel_ned_mps=tuple(float(c) for c in state.vel_ned_mps[i]),
-                yaw_deg=math.degrees(float(state.yaw_rad[i])), armed=v.armed, mode=v.mode, landed=v.landed,
+                time_s=time_s, system_id=v.system_id, pos_ned_m=tuple(pos), vel_ned_mps=tuple(vel),
+                yaw_deg=math.degrees(yaw), armed=v.armed, mode=v.mode, landed=v.landed,
                 battery_remaining=round(v.battery_remaining, 4), gps_ok=v.gps_ok(now),
                 setpoints_received=v.setpoints_received, faults=tuple(faults)))
         return out
