@@ -141,3 +141,39 @@ def test_estimate_errors_are_pure_and_zero_on_the_ground_or_when_off():
     assert np.array_equal(a.vel_err_mps, b.vel_err_mps)  # deterministic given the draws
     assert a.vel_err_mps[0].any() and not a.vel_err_mps[1].any() and not a.vel_err_mps[2].any()
     assert not a.pos_err_m[2].any()
+
+
+
+
+def test_per_step_constants_follow_the_limits_model_and_step_in_use():
+    """The px4 loop's and the estimate's constants are computed once per (limits or model, dt): fleets with other
+    gains, tilt limits and estimate models, at changing steps, one after the other or in turn, fly exactly as with
+    fresh objects every step, and each within its own tilt limit."""
+    n = 2
+    cmd = Command(np.tile([5.0, -2.0, -0.5], (n, 1)), np.full(n, np.nan), np.ones(n, dtype=bool), np.zeros(n))
+    slow = k.estimate_model([True, True])
+    fleets = [(limits(n, "px4"), k.estimate_model([True, False])),
+              (limits(n, "px4", MPC_XY_VEL_P_ACC=4.0, MPC_TILTMAX_AIR=20.0),
+               slow._replace(tau_s=2 * slow.tau_s, pos_gain_per_s=0.5 * slow.pos_gain_per_s))]
+    steps_s = [0.02, 0.02, 0.01, 0.005, 0.02, 0.013] * 30  # changing steps (as the real-time engine's)
+    white = np.random.default_rng(7).standard_normal((len(steps_s), n, 3))
+
+    def fly(order: list[tuple[int, int]], fresh: bool) -> list[list[KinematicState]]:
+        states, tracks = [hover(n) for _ in fleets], [[] for _ in fleets]
+        for i, j in order:  # (fleet, step)
+            lim, model = fleets[i]
+            if fresh:
+                lim, model = k.Limits(*map(np.copy, lim)), k.EstimateModel(*map(np.copy, model))
+            states[i] = step(k.advance_estimate(states[i], model, steps_s[j], white[j]), cmd, lim, steps_s[j])
+            tracks[i].append(states[i])
+        return tracks
+
+    one_after_the_other = [(i, j) for i in range(len(fleets)) for j in range(len(steps_s))]
+    in_turn = [(i, j) for j in range(len(steps_s)) for i in range(len(fleets))]
+    reference = fly(in_turn, fresh=True)
+    for order in (one_after_the_other, in_turn):
+        for cached, fresh in zip(fly(order, fresh=False), reference):
+            for a, b in zip(cached, fresh):
+                assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    tilt_deg = [max(np.degrees(np.hypot(*s.tilt_rad.T)).max() for s in track) for track in reference]
+    assert tilt_deg[0] > 25.0 and tilt_deg[1] <= 20.0 + 1e-9
