@@ -1,4 +1,5 @@
-"""Quadcopter kinematics: one pure, vectorised step over N vehicles (no I/O, no clock, no random draws of its own).
+"""Quadcopter kinematics: one pure, vectorised step over N vehicles (no I/O, no clock, no random draws of its own;
+the constants of the last (limits, dt) and (estimate model, dt) are kept, as a fixed step asks for them again).
 
 All positions/velocities are in the emulator's common NED frame (metres, m/s); arrays are (N, 3) or (N,).
 
@@ -238,12 +239,14 @@ class _Px4Gains(NamedTuple):
     rate_step: np.ndarray  # (N,) largest tilt change per sub-step, rad
 
 
-_gains_cache: list[tuple[Limits, float, _Px4Gains]] = []  # the last (limits, dt_s) asked for (a fixed step repeats)
+_last_gains: tuple[Limits, float, _Px4Gains] | None = None  # the last (limits, dt_s) asked for: a fixed step repeats
 
 
 def _px4_gains(limits: Limits, dt_s: float) -> _Px4Gains:
-    if _gains_cache and _gains_cache[0][0] is limits and _gains_cache[0][1] == dt_s:
-        return _gains_cache[0][2]
+    global _last_gains
+    last = _last_gains  # read once: another thread's engine may replace it
+    if last is not None and last[0] is limits and last[1] == dt_s:
+        return last[2]
     substeps = max(1, int(np.ceil(dt_s / MAX_SUBSTEP_S - 1e-9)))
     h = dt_s / substeps
     drag_k = np.exp(-DRAG_PER_S * h)
@@ -252,7 +255,7 @@ def _px4_gains(limits: Limits, dt_s: float) -> _Px4Gains:
         1.0 - np.exp(-h / THRUST_LAG_S), drag_k, (1.0 - drag_k) / DRAG_PER_S,
         (2.0 / np.maximum(limits.vel_p[:, 0], 1e-6))[:, None], np.tan(limits.tilt_max_rad),
         limits.tilt_rate_max_rps * h)  # fmt: skip
-    _gains_cache[:] = [(limits, dt_s, gains)]
+    _last_gains = (limits, dt_s, gains)
     return gains
 
 
@@ -311,7 +314,6 @@ def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float, 
 def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> KinematicState:
     """Advance all vehicles by dt_s: speed limits, each vehicle's velocity response ("px4" or "fast"), free fall
     with the motors off, ground contact, and a rate-limited yaw."""
-    n = len(cmd.motors_on)
     vel = state.vel_ned_mps
     target = cmd.vel_ned_mps.copy()
     target[:, :2] = _limit_norm_xy(target[:, :2], limits.xy_vel_max_mps)
@@ -437,18 +439,20 @@ class _EstimateGains(NamedTuple):
     pos_gain: np.ndarray  # (N, 3) position error per velocity error over dt_s
 
 
-_estimate_cache: list[tuple[EstimateModel, float, _EstimateGains]] = []  # the last (model, dt_s) asked for
+_last_estimate: tuple[EstimateModel, float, _EstimateGains] | None = None  # the last (model, dt_s) asked for
 
 
 def _estimate_gains(model: EstimateModel, dt_s: float) -> _EstimateGains:
-    if _estimate_cache and _estimate_cache[0][0] is model and _estimate_cache[0][1] == dt_s:
-        return _estimate_cache[0][2]
+    global _last_estimate
+    last = _last_estimate
+    if last is not None and last[0] is model and last[1] == dt_s:
+        return last[2]
     decay = np.exp(-dt_s / model.tau_s)
     k = model.pos_gain_per_s
     pull = np.exp(-k * dt_s)
     gains = _EstimateGains(decay, model.gm_rms_mps * np.sqrt(1.0 - decay * decay),
                            (1.0 - np.exp(-dt_s / model.highpass_s))[:, None], pull, (1.0 - pull) / k)
-    _estimate_cache[:] = [(model, dt_s, gains)]
+    _last_estimate = (model, dt_s, gains)
     return gains
 
 
