@@ -10,7 +10,8 @@ There is no real I/O: the only transports are :meth:`VirtualTimeLoop.create_data
 datagram endpoints, addressed like UDP sockets (``("127.0.0.1", port)``), delivered on the next loop iteration at
 the same virtual instant. Executors (threads) are refused, and so are sockets, pipes, subprocesses and signals
 (``BaseEventLoop`` raises NotImplementedError for them). A loop with nothing ready and nothing scheduled would
-wait forever: :class:`Deadlock` is raised instead.
+wait forever, and one whose callbacks spin at one instant would never move its clock: :class:`Deadlock` is raised
+instead. Timers never run before they are due (asyncio runs them up to its clock resolution early).
 """
 
 from __future__ import annotations
@@ -24,8 +25,12 @@ T = TypeVar("T")
 Address = tuple[str, int]
 
 
+SPIN_LIMIT = 100_000  # loop iterations at one virtual instant before it counts as spinning (missions: < 100)
+
+
 class Deadlock(RuntimeError):
-    """Nothing is ready and nothing is scheduled: a real loop would block forever on I/O that cannot come."""
+    """The virtual clock can never move on: nothing is ready and nothing is scheduled (a real loop would block
+    forever on I/O that cannot come), or callbacks keep scheduling each other at one instant (SPIN_LIMIT)."""
 
 
 class _VirtualSelector(selectors.BaseSelector):
@@ -33,12 +38,28 @@ class _VirtualSelector(selectors.BaseSelector):
 
     def __init__(self, loop: VirtualTimeLoop) -> None:
         self._loop = loop
+        self._spins = 0  # iterations since the clock last moved
 
     def select(self, timeout: float | None = None) -> list[Any]:
         if timeout is None:
             raise Deadlock("virtual-time loop: nothing ready, nothing scheduled (would block forever)")
+        loop = self._loop
+        now_s = loop._now_s
         if timeout > 0:
-            self._loop._now_s += timeout
+            loop._now_s += timeout
+        # asyncio runs a timer up to its clock resolution before it is due; in real time the clock moves on
+        # meanwhile, here it would not, and a coroutine re-arming a timeout for the remainder (deadline minus
+        # now, below the resolution) would spin at one instant for ever: the clock moves to the due time
+        head = loop._scheduled[0] if loop._scheduled else None
+        if head is not None and loop._now_s < head.when() < loop._now_s + loop._clock_resolution:
+            loop._now_s = head.when()
+        if loop._now_s != now_s:
+            self._spins = 0
+        else:
+            self._spins += 1
+            if self._spins > SPIN_LIMIT:
+                raise Deadlock(f"virtual-time loop: {SPIN_LIMIT} iterations at t = {now_s:.6f} s without the clock "
+                               "moving (callbacks spinning at one instant)")  # fmt: skip
         return []
 
     def register(self, fileobj: Any, events: int, data: Any = None) -> selectors.SelectorKey:

@@ -4,6 +4,7 @@ judged on the emulator's truth; the same outcomes as the real-time flights in te
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.util
 import itertools
 import json
@@ -62,6 +63,31 @@ def test_a_loop_waiting_on_nothing_is_a_deadlock() -> None:
         await asyncio.get_running_loop().create_future()
 
     with pytest.raises(Deadlock):
+        run_virtual(main())
+
+
+def test_a_timeout_re_armed_for_its_remainder_ends_at_its_deadline() -> None:
+    """asyncio runs a timer up to its clock resolution early: a wait re-armed for the remainder (as
+    TelemetryCache.wait_for) once spun for ever at one virtual instant (the downlink-loss flight's seed 3)."""
+
+    async def main() -> tuple[float, float]:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 1e-10
+        while deadline - loop.time() > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.Event().wait(), deadline - loop.time())
+        return loop.time(), deadline
+
+    now, deadline = run_virtual(main(), start_s=13.1)
+    assert now == deadline
+
+
+def test_callbacks_spinning_at_one_instant_are_a_deadlock() -> None:
+    async def main() -> None:
+        while True:
+            await asyncio.sleep(0)
+
+    with pytest.raises(Deadlock, match="spinning at one instant"):
         run_virtual(main())
 
 
@@ -215,7 +241,7 @@ def test_the_lag_knob_is_calibrated_on_the_px4_response() -> None:
     assert all(min(gains) <= p[bench.LAG_KNOB] <= max(gains) for p in plan["vehicle_params"].values())
 
 
-@pytest.mark.parametrize("seed", [1, 2])  # seed 3 does not finish in virtual time (not yet understood)
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])
 def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> None:
     """Issue 9, case 3: vehicle 4's telemetry stops but it still hears the station (downlink-only loss) in the
     middle of the line's slide along itself: it is dropped and held (not left on MAVSDK's resent setpoint), and the
