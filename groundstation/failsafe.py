@@ -18,6 +18,8 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
   no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a leader, all)
   before the breach.
 - battery under ``limits.low_battery_pct`` in the air: that vehicle lands (a leader: the others hold).
+- a link whose delay, measured in flight (``groundstation.link_delay``), exceeds what the safety prediction
+  allows: a follower is dropped and held (an obstacle to the others), a leader makes everyone hold.
 - no hold overrides a vehicle's own safety action (landing or returning): see :meth:`FailsafeMonitor.own_action`.
 """
 
@@ -149,6 +151,23 @@ class FailsafeMonitor:
             return []
         return list(self._pair_stop(*pair, f"predicted {min_pair_m:.2f} m apart on their braking plan",
                                     streaming))  # fmt: skip
+
+    def slow_links(self, delays_s: Mapping[int, tuple[float, int]], allowed_s: float,
+                   streaming: set[int]) -> list[FailsafeAction]:  # fmt: skip
+        """Vehicles in the formation whose measured one-way delay ((delay, probes) by system id) is over
+        ``allowed_s``: out of the formation (it only ever fires for a vehicle still in it)."""
+        actions = []
+        for sid, (delay, probes) in sorted(delays_s.items()):
+            if sid not in streaming or delay <= allowed_s:
+                continue
+            text = (f"vehicle {sid} link delay {delay:.2f} s one way (half the second fastest of its last {probes} timed "
+                    f"parameter reads), more than the {allowed_s:.2f} s the safety prediction allows")  # fmt: skip
+            if sid in self._leaders:
+                actions.append(FailsafeAction("hold_all", sid, f"{text}; leader, all vehicles hold", level="error"))
+            else:
+                actions.append(FailsafeAction("drop", sid, f"{text}; dropped from the formation and held, the "
+                                                           "others go on", level="error"))  # fmt: skip
+        return actions
 
     def _pair_stop(self, i: int, j: int, why: str, streaming: set[int]) -> Iterable[FailsafeAction]:
         """The members of the pair flying in the formation stop (a leader among them: all); a pair of which

@@ -27,6 +27,7 @@ from groundstation.failsafe import FailsafeAction, FailsafeMonitor
 from groundstation.flightlog import FlightLogWriter
 from groundstation.guidance import Guidance, GuidanceOutput
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
+from groundstation.link_delay import LinkDelayMonitor, probe_forever
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.check import start_problem
 from groundstation.mission.convert import geodetic_origin
@@ -65,6 +66,7 @@ DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its ans
 # A link's one-way delay (half its fastest round trip) may exceed the mission's vehicle.latency_s (which the
 # control law and the safety filter's prediction are designed for) by this much; beyond it formation flight is
 # refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms with 100 ms jitter >= 0.2 s.
+# In formation flight the same bound is watched (groundstation.link_delay): a link beyond it takes its vehicle out.
 DELAY_ALLOWANCE_S = 0.15
 
 
@@ -106,6 +108,8 @@ class Station:
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
+        self._delays = LinkDelayMonitor(self._ids, max(MIN_POSITION_RATE_HZ, mission.rate_hz))  # and during it
+        self._probes: asyncio.Task[Any] | None = None
         self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
         self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
@@ -356,6 +360,8 @@ class Station:
         self._streaming = set(self._ids)
         self._formation_active = True
         self._watchdog.enabled = True
+        self._delays.reset()
+        self._probes = self._spawn(probe_forever(self._ids, self.link.round_trip_s, self._delays), "link delay probes")
         try:
             await asyncio.wait_for(self._wait_streaming(), timeout=2.0 + PRIME_S)
             await self._each("formation_start", None, self.link.start_offboard, checked=True,
@@ -596,8 +602,13 @@ class Station:
         if self._stall_pending is not None:
             self._report_stall(now)
         pos, vel = self._positions(), self._velocities()
+        self._delays.observe(now, self._telemetry)
+        delays = {i: d for i in self._ids if (d := self._delays.delay_s(i)) is not None}
         actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active,
                                         self._cmd_speed_mps)  # fmt: skip
+        if self._formation_active:
+            actions += self._failsafe.slow_links(delays, self.mission.vehicle.latency_s + DELAY_ALLOWANCE_S,
+                                                 self._streaming)  # fmt: skip
         out = None
         commanded, self._cmd_speed_mps = self._cmd_speed_mps, np.zeros(len(self._ids))
         if self._formation_active:
@@ -606,7 +617,9 @@ class Station:
             # altitudes above the mission's reference, for the fence's altitude band
             pos_alt = pos - np.column_stack((np.zeros((len(pos), 2)), base_down))
             active = np.array([i in self._streaming for i in self._ids])
+            # what the station knows of a vehicle is as old as its telemetry plus the link's measured delay
             ages = np.array([self._failsafe.age_s(self._telemetry.get(i), now, float(commanded[k]))
+                             + delays.get(i, (self.link_delay_s.get(i, 0.0), 0))[0]
                              for k, i in enumerate(self._ids)])  # fmt: skip
             out = self._guidance.step(dt, pos, vel, active, advance=self._runner.advancing, age_s=ages)
             cmd = out.vel_ned_mps.copy()
@@ -709,6 +722,9 @@ class Station:
             self._formation_off_reason = reason
         self._formation_active = False
         self._watchdog.enabled = False
+        if self._probes is not None:
+            self._probes.cancel()
+            self._probes = None
         streaming, self._streaming = self._streaming | set(), set()
         return streaming
 

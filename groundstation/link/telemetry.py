@@ -57,6 +57,7 @@ class VehicleTelemetry:
     # clock() of the first of the latest run of positions (with velocities) that all stayed within
     # UNCHANGED_POSITION_M / UNCHANGED_VELOCITY_MPS of each other (inf: none yet)
     unchanged_since_s: float = math.inf
+    positions_received: int = 0  # positions stored since the cache was made (the stream's rate over any window)
 
     def link_age_s(self, now_s: float) -> float:
         """Seconds since the last position arrived (inf before the first one)."""
@@ -96,6 +97,7 @@ class VehicleCache:
         self._position_times: deque[float] = deque()  # arrival times within RATE_WINDOW_S
         self.status_texts: deque[tuple[float, int, str]] = deque(maxlen=self.RECENT_STATUS_TEXTS)
         self.unchanged_since_s = math.inf
+        self.positions_received = 0
         self._unchanged_ref: tuple[tuple[float, float, float], np.ndarray | None] | None = None
         self.changed = asyncio.Event()  # set on every stored item; waiters clear it
 
@@ -128,6 +130,7 @@ class VehicleCache:
                 else self.geodetic[2] - self.ground_alt_m
             ),
             unchanged_since_s=self.unchanged_since_s,
+            positions_received=self.positions_received,
         )
 
     def position_rate_hz(self, now_s: float) -> float:
@@ -185,6 +188,7 @@ class VehicleCache:
             self.ground_alt_m = item.absolute_altitude_m
         self._pos_ned_m = None
         self.position_time_s = now = self._clock()
+        self.positions_received += 1
         times = self._position_times
         times.append(now)
         if times[0] < now - RATE_WINDOW_S:

@@ -256,3 +256,36 @@ def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> No
     assert any("vehicle 4 stale" in t and "dropped from the formation and held" in t for t in texts), texts
     assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
     assert not result.ok and "vehicle 4" in result.mission.reason, result.mission
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_latency_switched_on_in_formation_flight_makes_all_hold(seed: int) -> None:
+    """Issue 9, case 4 in flight: 300 ms latency with 100 ms jitter on every link from 1 s into the first goto
+    (the station measured fast links before the formation flew). The in-flight probes see a leader's link beyond
+    what the safety prediction allows: all hold, the mission fails (not "done"), and the truth separation held."""
+    demo = mission("demo.yaml")
+    slow = LockstepFault(0, "latency", {"latency_ms": 300, "jitter_ms": 100}, step="goto", after_s=1.0)
+    result = run_lockstep(demo, seed=seed, faults=[slow])
+    texts = failsafes(result)
+    assert any("link delay" in t and "leader, all vehicles hold" in t for t in texts), texts
+    assert result.mission.state == "failed" and "link delay" in result.mission.reason, result.mission
+    assert result.min_separation_m >= demo.limits.min_separation_m, result.min_separation_m
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_follower_whose_link_turns_slow_in_flight_is_held_and_avoided(seed: int) -> None:
+    """The same latency on follower 4's link only, switched on while the line hovers: 4 is dropped and held (its
+    setpoints would be late), then the line slides along itself towards 4: nobody comes closer to it than the
+    minimum (truth), and the result says so."""
+    survey = mission("survey-line.yaml")
+    steps = [*survey.steps[:2], HoldStep(duration_s=10.0), GotoStep(waypoints_ne_m=[(0.0, 2.5)], speed_mps=3.0),
+             HoldStep(duration_s=1.0), LandStep()]  # fmt: skip
+    limits = survey.limits.model_copy(update={"settle_timeout_s": 3.0})
+    slow = LockstepFault(4, "latency", {"latency_ms": 300, "jitter_ms": 100}, step="hold", after_s=0.5)
+    result = run_lockstep(survey.model_copy(update={"steps": steps, "limits": limits}), seed=seed, faults=[slow])
+    texts = failsafes(result)
+    assert any("vehicle 4 link delay" in t and "dropped from the formation and held" in t for t in texts), texts
+    assert not any(f"vehicle {i} link delay" in t for i in (1, 2, 3) for t in texts), texts
+    assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
+    assert result.mission.state == "incomplete" and "vehicle 4 link delay" in result.mission.reason, result.mission
+    assert result.landed_disarmed, result.final_truth

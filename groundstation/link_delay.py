@@ -1,0 +1,114 @@
+"""Each link's one-way delay measured during formation flight, without ever blocking the control loop.
+
+A background task per vehicle times a parameter read (``link.round_trip_s``), ``PROBE_GAP_S`` apart; the delay is
+half the second fastest round trip (``PICK``) of the last ``window`` probes: not the fastest, which with jitter
+tends to the delay's lowest value (300 +- 100 ms reads as 0.20 s), not what the setpoints and telemetry meet. A
+lost request or answer only makes a probe slower (MAVSDK resends it 0.5 s later), so on a lossy link a window of
+lost probes would look like a slow link: the window is sized to the link's loss, measured from the position
+stream (positions received over ``LOSS_WINDOW_S`` against the rate requested; the same loss assumed on the
+uplink), so that a good link's window has fewer than PICK probes through with at most ``FALSE_SLOW_P``. Without
+loss it is 5 probes (a link turning slow is seen 4 probes later, ~7 s at 300 ms each way), at 10 % loss each
+way 15, at 20 % 24 (``MAX_WINDOW``; the loss bound measured from 5 s halves, see :meth:`LinkDelayMonitor.loss`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import math
+from collections.abc import Awaitable, Callable, Iterable, Mapping
+
+from groundstation.errors import CommandRefused
+from groundstation.link.fleet import VehicleTelemetry
+
+# Between the answer to one probe of a vehicle and its next probe: at least this, and at least the last round trip
+# + RESEND_S, so that the answer to a resend of the last probe (sent while its first answer was on the way) comes
+# before the next probe, not as its answer.
+PROBE_GAP_S = 1.0
+RESEND_S = 0.5  # MAVSDK resends a parameter request whose answer has not come within this
+FALSE_SLOW_P = 1e-6  # per probe: chance that loss slowed all but PICK - 1 of a good link's window
+PICK = 2  # the second fastest round trip of the window counts (the fastest tends to the delay's lowest value)
+MAX_WINDOW = 24  # probes
+LOSS_WINDOW_S = 10.0  # the position stream's loss is measured over this long (positions counted at each tick)
+MAX_LOSS = 0.9  # a stream losing more is the link failsafes' business (stale, lost)
+
+
+class LinkDelayMonitor:
+    """Probe round trips and position counts per vehicle (system ids); the delay judged over a loss-sized
+    window. Times in seconds on the station's clock."""
+
+    def __init__(self, ids: Iterable[int], position_rate_hz: float) -> None:
+        self._rate_hz = position_rate_hz
+        self._trips = {i: collections.deque[float](maxlen=MAX_WINDOW) for i in ids}
+        self._counts = {i: collections.deque[tuple[float, int]]() for i in self._trips}
+
+    def reset(self) -> None:
+        """A new formation flight: no probe counts yet (positions keep counting)."""
+        for trips in self._trips.values():
+            trips.clear()
+
+    def probed(self, system_id: int, round_trip_s: float) -> None:
+        self._trips[system_id].append(round_trip_s)
+
+    def observe(self, now_s: float, telemetry: Mapping[int, VehicleTelemetry]) -> None:
+        """One tick's position counts (``VehicleTelemetry.positions_received``)."""
+        for sid, counts in self._counts.items():
+            tel = telemetry.get(sid)
+            if tel is None:
+                continue
+            counts.append((now_s, tel.positions_received))
+            while counts[0][0] < now_s - LOSS_WINDOW_S:
+                counts.popleft()
+
+    def loss(self, system_id: int) -> float:
+        """The position stream's loss over LOSS_WINDOW_S: the smaller of its two halves' upper bounds (mean + 2
+        standard deviations), so that a delay stepping up (the packets on their way arrive late, once) does not
+        read as loss."""
+        counts = list(self._counts[system_id])
+        if len(counts) < 3 or counts[-1][0] - counts[0][0] < 0.5 * LOSS_WINDOW_S:
+            return MAX_LOSS  # not measured yet
+        mid = len(counts) // 2
+        return min(self._loss_bound(counts[0], counts[mid]), self._loss_bound(counts[mid], counts[-1]))
+
+    def _loss_bound(self, start: tuple[float, int], end: tuple[float, int]) -> float:
+        expected = (end[0] - start[0]) * self._rate_hz
+        if expected <= 0.0:
+            return MAX_LOSS
+        lost = min(max(1.0 - (end[1] - start[1]) / expected, 0.0), MAX_LOSS)
+        return min(lost + 2.0 * math.sqrt(lost * (1.0 - lost) / expected) + 1.0 / expected, MAX_LOSS)
+
+    def window(self, system_id: int) -> int:
+        """Probes over which the PICK-th fastest counts: enough that fewer than PICK of them came through without
+        a loss has at most FALSE_SLOW_P (each probe is two packets), at most MAX_WINDOW."""
+        q = 1.0 - (1.0 - self.loss(system_id)) ** 2  # a probe lost
+        for n in range(PICK, MAX_WINDOW):
+            if sum(math.comb(n, k) * (1.0 - q) ** k * q ** (n - k) for k in range(PICK)) <= FALSE_SLOW_P:
+                return n
+        return MAX_WINDOW
+
+    def delay_s(self, system_id: int) -> tuple[float, int] | None:
+        """(one-way delay, probes it is judged over), or None before a full window: half the PICK-th fastest
+        round trip of the window."""
+        n = self.window(system_id)
+        trips = self._trips[system_id]
+        if len(trips) < n:
+            return None
+        return 0.5 * sorted(list(trips)[-n:])[PICK - 1], n
+
+
+async def probe_forever(system_ids: Iterable[int], round_trip_s: Callable[[int], Awaitable[float]],
+                        monitor: LinkDelayMonitor) -> None:  # fmt: skip
+    """Time ``round_trip_s`` on every vehicle, each on its own, PROBE_GAP_S or more apart, until cancelled. A probe the
+    vehicle never answers is no measurement (a silent link is the link failsafes' business)."""
+
+    async def one(sid: int) -> None:
+        trip_s = 0.0
+        while True:
+            await asyncio.sleep(max(PROBE_GAP_S, trip_s + RESEND_S))
+            try:
+                trip_s = await round_trip_s(sid)
+            except CommandRefused:
+                continue
+            monitor.probed(sid, trip_s)
+
+    await asyncio.gather(*(one(i) for i in system_ids))
