@@ -289,3 +289,21 @@ def test_a_follower_whose_link_turns_slow_in_flight_is_held_and_avoided(seed: in
     assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
     assert result.mission.state == "incomplete" and "vehicle 4 link delay" in result.mission.reason, result.mission
     assert result.landed_disarmed, result.final_truth
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_follower_held_in_the_middle_of_a_9_vehicle_square_is_avoided(seed: int) -> None:
+    """Issue 9, case 1 (vehicles passed a held one at 0.105 m in a 9-vehicle square): the centre follower's link
+    goes down both ways 2 s into the square's flight north; PX4 holds it (offboard loss) where it is, and the
+    south row flies on through where it hovers, there and back. Nobody comes closer than the minimum (truth), and
+    the result is not "done"."""
+    square = mission("square-9.yaml")
+    drop = LockstepFault(7, "link_down", step="goto", after_s=2.0)
+    result = run_lockstep(square, seed=seed, faults=[drop], settle_after_s=10.0)
+    texts = failsafes(result)
+    assert any("vehicle 7 stale" in t and "dropped from the formation and held" in t for t in texts), texts
+    assert result.min_separation_m >= square.limits.min_separation_m, result.min_separation_m
+    assert not result.ok and "vehicle 7" in result.mission.reason, result.mission
+    held = result.final_truth[6]
+    assert held.mode == HOLD and not held.landed, held  # it never heard the land: still hovering, named
+    assert all(t.landed for k, t in enumerate(result.final_truth) if k != 6), result.final_truth
