@@ -48,6 +48,8 @@ COMMANDS = (
     "connect", "arm", "takeoff", "formation_start", "formation_stop", "set_formation", "hold", "land", "rtl",
     "kill", "mission_run", "mission_pause", "mission_resume", "mission_abort",
 )  # fmt: skip
+AIRBORNE_HINT = ("already in air (the station does not adopt vehicles in flight: recover them with "
+                 "`groundstation land|hold|rtl MISSION`)")
 STOP_COMMANDS = ("hold", "land", "rtl", "kill")  # go to every vehicle that can hear, the others are named
 EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
@@ -260,7 +262,7 @@ class Station:
             )
         if command == "takeoff":
             return _first(ids, lambda i: not tel[i].armed, "not armed") or _first(
-                ids, lambda i: tel[i].in_air, "already in air"
+                ids, lambda i: tel[i].in_air, AIRBORNE_HINT
             ) or self._start_problem()
         if command == "formation_start":
             if self._formation_active:

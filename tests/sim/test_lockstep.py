@@ -177,17 +177,18 @@ def test_the_station_can_be_driven_step_by_step() -> None:
     """Lockstep as a context manager: the caller drives the station, the emulator is at hand."""
     survey = mission("survey-line.yaml")
 
-    async def main() -> tuple[list[str], float]:
+    async def main() -> tuple[list[str], float, str | None]:
         async with Lockstep(survey, seed=3) as ls:
             await ls.station.connect()
             await ls.station.arm()
             armed = [t.mode for t in ls.truth() if t.armed]
             await ls.station.takeoff()
-            return armed, min(t.altitude_m for t in ls.truth())
+            return armed, min(t.altitude_m for t in ls.truth()), ls.station.check("takeoff")
 
-    armed, altitude = run_virtual(main())
+    armed, altitude, again = run_virtual(main())
     assert len(armed) == 4
     assert altitude > survey.altitude_m - 0.6
+    assert again is not None and "already in air" in again and "groundstation land|hold|rtl MISSION" in again
 
 
 # -- command line and Monte Carlo -----------------------------------------------------------------------------
