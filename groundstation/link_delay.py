@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import math
 from collections.abc import Awaitable, Callable, Iterable, Mapping
 
@@ -26,6 +27,7 @@ from groundstation.link.fleet import VehicleTelemetry
 # before the next probe, not as its answer.
 PROBE_GAP_S = 1.0
 RESEND_S = 0.5  # MAVSDK resends a parameter request whose answer has not come within this
+DRAIN_S = 4.0  # a probe in flight ends within this (MAVSDK's parameter timeout: 3 s)
 FALSE_SLOW_P = 1e-6  # per probe: chance that loss slowed all but PICK - 1 of a good link's window
 PICK = 2  # the second fastest round trip of the window counts (the fastest tends to the delay's lowest value)
 MAX_WINDOW = 24  # probes
@@ -64,7 +66,7 @@ class LinkDelayMonitor:
         """The position stream's loss over LOSS_WINDOW_S: the smaller of its two halves' upper bounds (mean + 2
         standard deviations), so that a delay stepping up (the packets on their way arrive late, once) does not
         read as loss."""
-        counts = list(self._counts[system_id])
+        counts = self._counts[system_id]
         if len(counts) < 3 or counts[-1][0] - counts[0][0] < 0.5 * LOSS_WINDOW_S:
             return MAX_LOSS  # not measured yet
         mid = len(counts) // 2
@@ -96,15 +98,21 @@ class LinkDelayMonitor:
         return 0.5 * sorted(list(trips)[-n:])[PICK - 1], n
 
 
-async def probe_forever(system_ids: Iterable[int], round_trip_s: Callable[[int], Awaitable[float]],
-                        monitor: LinkDelayMonitor) -> None:  # fmt: skip
-    """Time ``round_trip_s`` on every vehicle, each on its own, PROBE_GAP_S or more apart, until cancelled. A probe the
-    vehicle never answers is no measurement (a silent link is the link failsafes' business)."""
+async def probe_until(stop: asyncio.Event, system_ids: Iterable[int],
+                      round_trip_s: Callable[[int], Awaitable[float]], monitor: LinkDelayMonitor) -> None:  # fmt: skip
+    """Time ``round_trip_s`` on every vehicle, each on its own, PROBE_GAP_S or more apart, until ``stop`` is set;
+    returns once every probe in flight has ended. Never cancel it instead: a MAVSDK call runs on in its thread,
+    and one still waiting when the link closes never returns (the loop's shutdown would wait for it for ever). A
+    probe the vehicle never answers (MAVSDK gives up after 3 s) is no measurement (a silent link is the link
+    failsafes' business)."""
 
     async def one(sid: int) -> None:
         trip_s = 0.0
-        while True:
-            await asyncio.sleep(max(PROBE_GAP_S, trip_s + RESEND_S))
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), max(PROBE_GAP_S, trip_s + RESEND_S))
+            if stop.is_set():
+                return
             try:
                 trip_s = await round_trip_s(sid)
             except CommandRefused:

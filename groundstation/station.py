@@ -27,7 +27,7 @@ from groundstation.failsafe import FailsafeAction, FailsafeMonitor
 from groundstation.flightlog import FlightLogWriter
 from groundstation.guidance import Guidance, GuidanceOutput
 from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
-from groundstation.link_delay import LinkDelayMonitor, probe_forever
+from groundstation.link_delay import DRAIN_S, LinkDelayMonitor, probe_until
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.check import start_problem
 from groundstation.mission.convert import geodetic_origin
@@ -111,7 +111,8 @@ class Station:
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
         self._delays = LinkDelayMonitor(self._ids, max(MIN_POSITION_RATE_HZ, mission.rate_hz))  # and during it
-        self._probes: asyncio.Task[Any] | None = None
+        self._probes: set[asyncio.Task[Any]] = set()  # the link delay probes (of this and earlier flights)
+        self._probes_stop = asyncio.Event()
         self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
         self._cmd_speed_mps = np.zeros(len(self._ids))  # horizontal speeds commanded at the last tick
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
@@ -162,6 +163,9 @@ class Station:
         finally:
             self._watchdog.close()
             self._loop.stop()
+            self._probes_stop.set()
+            if self._probes:  # before the link closes: a MAVSDK call waiting then never returns
+                await asyncio.wait(self._probes, timeout=DRAIN_S)
             for task in list(self._tasks):
                 task.cancel()
             await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -363,7 +367,10 @@ class Station:
         self._formation_active = True
         self._watchdog.enabled = True
         self._delays.reset()
-        self._probes = self._spawn(probe_forever(self._ids, self.link.round_trip_s, self._delays), "link delay probes")
+        self._probes_stop = stop = asyncio.Event()
+        self._probes = {t for t in self._probes if not t.done()}
+        self._probes.add(self._spawn(probe_until(stop, self._ids, self.link.round_trip_s, self._delays),
+                                     "link delay probes"))  # fmt: skip
         try:
             await asyncio.wait_for(self._wait_streaming(), timeout=2.0 + PRIME_S)
             await self._each("formation_start", None, self.link.start_offboard, checked=True,
@@ -605,7 +612,8 @@ class Station:
             self._report_stall(now)
         pos, vel = self._positions(), self._velocities()
         self._delays.observe(now, self._telemetry)
-        delays = {i: d for i in self._ids if (d := self._delays.delay_s(i)) is not None}
+        delays = ({i: d for i in self._ids if (d := self._delays.delay_s(i)) is not None}
+                  if self._formation_active else {})  # fmt: skip
         actions = self._failsafe.update(now, self._telemetry, pos, self._streaming, self._formation_active,
                                         self._cmd_speed_mps)  # fmt: skip
         if self._formation_active:
@@ -724,9 +732,7 @@ class Station:
             self._formation_off_reason = reason
         self._formation_active = False
         self._watchdog.enabled = False
-        if self._probes is not None:
-            self._probes.cancel()
-            self._probes = None
+        self._probes_stop.set()  # the probes end by themselves (see link_delay.probe_until)
         streaming, self._streaming = self._streaming | set(), set()
         return streaming
 

@@ -134,6 +134,23 @@ async def test_a_link_too_slow_for_the_safety_prediction_refuses_formation_fligh
     assert "landed after the failure" in fleet and all(t.landed for t in end), (fleet, end)
 
 
+async def test_latency_switched_on_in_formation_flight_is_seen_and_all_hold() -> None:
+    """Case 4 in flight (the lockstep tests repeat it over seeds): 300 ms latency with 100 ms jitter on every link
+    from 1 s into the goto, after the links measured fast. The in-flight probes (real MAVSDK parameter reads) see
+    it: all hold, the result is not "done", and nobody came closer than the minimum."""
+    m = mission("demo.yaml")
+    async with Flight(m) as flight:
+        await flight.station.run_mission()
+        await flight.wait_step("goto")
+        await asyncio.sleep(1.0)
+        flight.swarm.inject(0, "latency", latency_ms=300, jitter_ms=100)
+        text = await wait_event(flight, "the safety prediction allows", timeout_s=20.0)
+        result = await flight.station.wait_mission()
+    assert "leader, all vehicles hold" in text, text
+    assert result.state == "failed" and "link delay" in result.reason, result
+    assert flight.min_pair_distance_m() >= m.limits.min_separation_m, flight.min_pair_distance_m()
+
+
 async def test_a_follower_that_lands_itself_on_gps_loss_does_not_strand_the_others() -> None:
     """Case 6: follower 4 loses GPS in the goto and PX4 lands it; the station names PX4's failsafe, the others
     finish and land (the final land goes to every vehicle that can hear), and the result is not "done"."""
