@@ -137,16 +137,18 @@ async def test_a_link_too_slow_for_the_safety_prediction_refuses_formation_fligh
 async def test_latency_switched_on_in_formation_flight_is_seen_and_all_hold() -> None:
     """Case 4 in flight (the lockstep tests repeat it over seeds): 300 ms latency with 100 ms jitter on every link
     from 1 s into the goto, after the links measured fast. The in-flight probes (real MAVSDK parameter reads) see
-    it: all hold, the result is not "done", and nobody came closer than the minimum."""
+    it (the follower may be seen first: dropped): once a leader's is, all hold; the result is not "done", and
+    nobody came closer than the minimum."""
     m = mission("demo.yaml")
     async with Flight(m) as flight:
         await flight.station.run_mission()
         await flight.wait_step("goto")
         await asyncio.sleep(1.0)
-        flight.swarm.inject(0, "latency", latency_ms=300, jitter_ms=100)
-        text = await wait_event(flight, "the safety prediction allows", timeout_s=20.0)
+        for sid in range(1, 5):
+            flight.swarm.inject(sid, "latency", latency_ms=300, jitter_ms=100)
+        text = await wait_event(flight, "the safety prediction allows; leader, all vehicles hold", timeout_s=20.0)
         result = await flight.station.wait_mission()
-    assert "leader, all vehicles hold" in text, text
+    assert "link delay" in text, text
     assert result.state == "failed" and "link delay" in result.reason, result
     assert flight.min_pair_distance_m() >= m.limits.min_separation_m, flight.min_pair_distance_m()
 
