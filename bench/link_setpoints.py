@@ -24,21 +24,21 @@ import time
 import numpy as np
 
 from groundstation.errors import GroundStationError
-from groundstation.link import FleetLink, VehicleLinkSpec
+from groundstation.link import MavsdkFleetLink, VehicleLinkSpec
 from sim_stub import SwarmProcess, free_port_blocks
 
 SLOW_COMMANDS = 8
 DOWN_ID = 2
 
 
-async def _keep_refused(fleet: FleetLink, system_id: int, stop: asyncio.Event) -> None:
+async def _keep_refused(fleet: MavsdkFleetLink, system_id: int, stop: asyncio.Event) -> None:
     """Re-send a command the dead vehicle never answers, until ``stop``."""
     while not stop.is_set():
         with contextlib.suppress(GroundStationError):
             await fleet.hold(system_id)
 
 
-async def _phase(fleet: FleetLink, swarm: SwarmProcess, seconds: float, rate_hz: float, down: bool) -> dict:
+async def _phase(fleet: MavsdkFleetLink, swarm: SwarmProcess, seconds: float, rate_hz: float, down: bool) -> dict:
     ids = fleet.system_ids
     healthy = [sid for sid in ids if not (down and sid == DOWN_ID)]
     stop = asyncio.Event()
@@ -103,7 +103,7 @@ async def run(vehicles: int, seconds: float, rate_hz: float, telemetry_hz: float
             for sid, p in zip(swarm.system_ids, swarm.gcs_ports)
         ]
         t0 = time.perf_counter()
-        async with FleetLink(specs, telemetry_rate_hz=telemetry_hz) as fleet:
+        async with MavsdkFleetLink(specs, telemetry_rate_hz=telemetry_hz) as fleet:
             await fleet.connect(timeout_s=15, require_healthy=True)
             connect_s = time.perf_counter() - t0
             results = [await _phase(fleet, swarm, seconds, rate_hz, down=False)]

@@ -18,6 +18,7 @@ import json
 import time
 
 from groundstation.headless import with_gcs_ports
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.schema import Mission
 from groundstation.station import Station
 from sim_stub import SwarmConfig, SwarmProcess, free_port_blocks
@@ -52,7 +53,7 @@ async def measure(n: int, rate_hz: float, window_s: float) -> dict[str, float]:
                          profile="px4" if n <= 16 else "light")  # fmt: skip
     with SwarmProcess(config) as swarm:
         mission = with_gcs_ports(mission, gcs)
-        async with Station(mission) as station:
+        async with Station(mission, link_factory=MavsdkFleetLink) as station:
             await station.connect(timeout_s=60.0)
             await station.run_mission()
             deadline = time.monotonic() + 120.0

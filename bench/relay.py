@@ -4,7 +4,7 @@ under a garbage flood.
 Usage: python bench/relay.py [--json] [--seconds S] [--vehicles N] [--flood-hz F]
 1. Latency (no MAVSDK): one frame at a time from a "vehicle" socket through the relay to a "MAVSDK" socket and
    back, against the same sockets talking directly; p50/p99 of the added one-way time, unsigned and signed.
-2. Load: N emulated vehicles (`python -m sim_stub`, PX4 rates) through FleetLink; the relay thread's CPU (% of
+2. Load: N emulated vehicles (`python -m sim_stub`, PX4 rates) through MavsdkFleetLink; the relay thread's CPU (% of
    one core), messages relayed per second, and the lateness p99 of a 50 Hz asyncio ticker (the control loop's
    view).
 3. Flood: the same while a child process sends F datagrams/s of random bytes to vehicle 1's port.
@@ -22,7 +22,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from groundstation.link import FleetLink, VehicleLinkSpec
+from groundstation.link import MavsdkFleetLink, VehicleLinkSpec
 from groundstation.link.relay import Relay
 from groundstation.link.urls import parse_connection
 from sim_stub import SwarmProcess, free_port_blocks, free_udp_ports
@@ -92,7 +92,7 @@ def latency(n: int, key: bytes | None) -> dict[str, float]:
             "to_vehicle_added_p99_us": float(np.percentile(down, 99) - np.percentile(base, 99))}
 
 
-async def _measure(fleet: FleetLink, seconds: float) -> dict[str, float]:
+async def _measure(fleet: MavsdkFleetLink, seconds: float) -> dict[str, float]:
     loop = asyncio.get_running_loop()
     counters0, cpu0, wall0 = fleet.relay_counters(), fleet.relay_cpu_time_s(), time.monotonic()
     late_ms, next_t = [], loop.time()
@@ -117,7 +117,7 @@ async def load_and_flood(vehicles: int, seconds: float, flood_hz: float) -> dict
     with SwarmProcess(count=vehicles, gcs_base_port=gcs, vehicle_base_port=veh) as swarm:
         specs = [VehicleLinkSpec(sid, f"udpin://127.0.0.1:{port}") for sid, port in zip(swarm.system_ids,
                                                                                           swarm.gcs_ports)]
-        async with FleetLink(specs) as fleet:
+        async with MavsdkFleetLink(specs) as fleet:
             await fleet.connect(timeout_s=20)
             await asyncio.sleep(1.0)
             load = await _measure(fleet, seconds)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.core.limits import breach_within, pairwise_distances
-from groundstation.link.fleet import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 from groundstation.mission.convert import geofence
 from groundstation.mission.schema import Mission
 from groundstation.state import LinkStatus

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from groundstation.errors import CommandRefused, GroundStationError
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.link.urls import parse_connection
 from groundstation.mission.schema import Mission, Signing
 from groundstation.state import Event, StationSnapshot
@@ -185,7 +186,7 @@ async def fly_mission(
     loop.add_signal_handler(signal.SIGINT, interrupted.set)
     printer = _Printer(progress)
     try:
-        async with Station(mission, log_path=log_path, on_event=printer) as station:
+        async with Station(mission, log_path=log_path, on_event=printer, link_factory=MavsdkFleetLink) as station:
             if await _unless_interrupted(interrupted, printer.connecting(station.connect())):
                 await station.run_mission()
                 waiter = asyncio.ensure_future(station.wait_mission())
@@ -311,7 +312,7 @@ async def recover(mission: Mission, command: str, *, err: TextIO, landed_timeout
     """``groundstation land|hold|rtl``: connect to the mission's fleet (already flying, e.g. after a ``fly`` that
     failed) and send ``command`` to every vehicle in the air that can hear; ``land`` waits until they are down.
     Exit code 0 when every vehicle in the air took it, 1 when one could not (named on stderr)."""
-    async with Station(mission, on_event=_Printer(err)) as station:
+    async with Station(mission, on_event=_Printer(err), link_factory=MavsdkFleetLink) as station:
         await station.connect()
         reason = station.check(command)
         if reason is not None:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.link.fleet import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 from groundstation.state import LinkStatus, Obstacle, Role, StationSnapshot, VehicleSnapshot
 
 

@@ -26,7 +26,14 @@ from groundstation.errors import CommandRefused, FormationError, GroundStationEr
 from groundstation.failsafe import FailsafeAction, FailsafeMonitor
 from groundstation.flightlog import FlightLogWriter
 from groundstation.guidance import Guidance, GuidanceOutput
-from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
+from groundstation.link.types import (
+    ActionFailed,
+    Failure,
+    FleetLink,
+    LinkFactory,
+    VehicleLinkSpec,
+    VehicleTelemetry,
+)
 from groundstation.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.mission.check import start_problem
 from groundstation.mission.convert import geodetic_origin
@@ -78,11 +85,11 @@ class Station:
         clock: Callable[[], float] = time.monotonic,
         log_path: Path | None = None,
         on_event: Callable[[Event], None] | None = None,
-        link_factory: Callable[..., FleetLink] | None = None,  # FleetLink's signature; None = FleetLink
+        link_factory: LinkFactory,  # MavsdkFleetLink, LockstepLink or a test's fake (see link.types)
         watchdog: bool = True,  # False: no watchdog thread (lockstep, where the loop's clock is virtual)
     ) -> None:
         self.mission = mission
-        self._link_factory, self._watchdog_thread = link_factory or FleetLink, watchdog
+        self._link_factory, self._watchdog_thread = link_factory, watchdog
         self._clock = clock
         self._log_path = log_path
         self._on_event = on_event
@@ -543,7 +550,9 @@ class Station:
             except CommandRefused as exc:
                 if tel.connected:
                     raise
-                raise CommandRefused(f"not heard (no heartbeat): {exc.reason}", system_id=system_id) from exc
+                failure = exc.failure if isinstance(exc, ActionFailed) else Failure.REFUSED
+                raise ActionFailed(f"not heard (no heartbeat): {exc.reason}", system_id=system_id,
+                                   failure=failure) from exc
 
         return run
 
@@ -900,8 +909,8 @@ async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id:
     for attempt in range(NO_ANSWER_RETRIES + 1):
         try:
             return await action(system_id)
-        except CommandRefused as exc:
-            if "TIMEOUT" not in exc.reason or attempt == NO_ANSWER_RETRIES:
+        except ActionFailed as exc:
+            if exc.failure is not Failure.NO_ANSWER or attempt == NO_ANSWER_RETRIES:
                 raise
 
 

@@ -1,7 +1,8 @@
-"""The MAVSDK 4 fleet link: the only package that imports ``mavsdk``.
+"""The fleet link: the station's view of its vehicles (``types``) and its MAVSDK 4 implementation.
 
-``urls`` (connection URL parsing) does not need mavsdk, so the fleet and telemetry modules load only when one of
-their names is first used: ``groundstation check`` and the mission schema never import mavsdk.
+``types`` (the ``FleetLink`` protocol and its value types), ``base``, ``telemetry`` and ``urls`` import no mavsdk;
+only the ``mavsdk_*`` modules do. Names load when first used, so ``groundstation check`` and the mission schema
+never import mavsdk.
 """
 
 from __future__ import annotations
@@ -12,16 +13,19 @@ from typing import TYPE_CHECKING, Any
 from groundstation.link.urls import ConnectionUrl, parse_connection
 
 if TYPE_CHECKING:
-    from groundstation.link.fleet import FleetLink, VehicleLinkSpec
-    from groundstation.link.telemetry import VehicleTelemetry
+    from groundstation.link.mavsdk_fleet import MavsdkFleetLink
+    from groundstation.link.types import FleetLink, LinkFactory, VehicleLinkSpec, VehicleTelemetry
 
 _LAZY = {
-    "FleetLink": "groundstation.link.fleet",
-    "VehicleLinkSpec": "groundstation.link.fleet",
-    "VehicleTelemetry": "groundstation.link.telemetry",
+    "FleetLink": "groundstation.link.types",
+    "LinkFactory": "groundstation.link.types",
+    "VehicleLinkSpec": "groundstation.link.types",
+    "VehicleTelemetry": "groundstation.link.types",
+    "MavsdkFleetLink": "groundstation.link.mavsdk_fleet",
 }
 
-__all__ = ["ConnectionUrl", "FleetLink", "VehicleLinkSpec", "VehicleTelemetry", "parse_connection"]
+__all__ = ["ConnectionUrl", "FleetLink", "LinkFactory", "MavsdkFleetLink", "VehicleLinkSpec", "VehicleTelemetry",
+           "parse_connection"]  # fmt: skip
 
 
 def __getattr__(name: str) -> Any:

@@ -1,7 +1,9 @@
 """Latest-value telemetry cache of one vehicle, fed by one storing task per MAVSDK stream.
 
 MAVSDK's subscription queues are unbounded (pitfall 8), so every consumer only stores the newest item; readers
-take an immutable :class:`VehicleTelemetry` snapshot whenever they like, without awaiting anything.
+take an immutable :class:`VehicleTelemetry` snapshot whenever they like, without awaiting anything. The stores
+take MAVSDK-shaped items (attribute names of MAVSDK's telemetry types) but this module imports no mavsdk: the
+lockstep link feeds the same cache from its own MAVLink parsing.
 """
 
 from __future__ import annotations
@@ -9,14 +11,13 @@ from __future__ import annotations
 import asyncio
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from mavsdk.asyncio.plugins.telemetry import StatusText, StatusTextType, TelemetryAsync
 
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
+from groundstation.link.types import VehicleTelemetry
 
 NO_HEALTH_REPORT = "no health report yet"  # health_detail before the first report (sent on each HEARTBEAT)
 RATE_WINDOW_S = 2.0  # the position stream's rate is measured over this window
@@ -27,45 +28,12 @@ RATE_WINDOW_S = 2.0  # the position stream's rate is measured over this window
 UNCHANGED_POSITION_M = 0.01
 UNCHANGED_VELOCITY_MPS = 0.01
 METRES_PER_DEG_LAT = 111_320.0
+STATUS_WARNING, STATUS_ERROR = 3, 4  # MAVSDK's StatusTextType values (severity counts up, MAVLink's down)
 
 
-@dataclass(frozen=True)
-class VehicleTelemetry:
-    """Latest value of each stream of one vehicle; positions in the COMMON NED frame (metres)."""
-
-    system_id: int
-    connected: bool  # heartbeats arriving (MAVSDK drops a vehicle 3 s after its last HEARTBEAT)
-    pos_ned_m: np.ndarray | None  # (3,) north/east/down around the shared origin, from the GLOBAL position
-    vel_ned_mps: np.ndarray | None  # (3,) north/east/down velocity (GLOBAL_POSITION_INT)
-    yaw_deg: float | None  # heading, 0 = north, clockwise
-    position_time_s: float  # clock() when the last position arrived (-inf before the first one)
-    armed: bool
-    flight_mode: str  # MAVSDK FlightMode name: HOLD, OFFBOARD, TAKEOFF, LAND, RETURN_TO_LAUNCH, ...
-    landed_state: str  # ON_GROUND, TAKING_OFF, IN_AIR, LANDING, UNKNOWN
-    in_air: bool
-    health_ok: bool  # global + local + home position ok and armable
-    health_detail: str  # what is not ok, "" when all is
-    battery_pct: float | None  # 0..100
-    gps_fix: str  # FixType name: NO_GPS, NO_FIX, FIX_2D, FIX_3D, ...
-    gps_satellites: int
-    home: tuple[float, float, float] | None  # (latitude_deg, longitude_deg, absolute altitude_m AMSL)
-    last_status_text: str
-    # metres above the vehicle's own ground (its home): its altitude minus the altitude it last measured on the
-    # ground while disarmed (None before that; PX4 sets home at arming). Not HOME_POSITION: PX4 keeps correcting
-    # that by ~1 m steps after take-off.
-    height_m: float | None = None
-    # clock() of the first of the latest run of positions (with velocities) that all stayed within
-    # UNCHANGED_POSITION_M / UNCHANGED_VELOCITY_MPS of each other (inf: none yet)
-    unchanged_since_s: float = math.inf
-
-    def link_age_s(self, now_s: float) -> float:
-        """Seconds since the last position arrived (inf before the first one)."""
-        return now_s - self.position_time_s
-
-    def unchanged_s(self) -> float:
-        """Seconds over which positions kept arriving with position and velocity unchanged (0 while they change;
-        a link that stopped delivering does not count: that is its age)."""
-        return max(0.0, self.position_time_s - self.unchanged_since_s)
+def status_level(severity: int) -> str:
+    """The event level of a STATUSTEXT of MAVSDK ``severity``."""
+    return "error" if severity >= STATUS_ERROR else "warning" if severity >= STATUS_WARNING else "info"
 
 
 class VehicleCache:
@@ -152,7 +120,7 @@ class VehicleCache:
                 pass
         return True
 
-    def status_text_since(self, since_s: float, min_severity: int = StatusTextType.WARNING) -> str | None:
+    def status_text_since(self, since_s: float, min_severity: int = STATUS_WARNING) -> str | None:
         """The newest STATUSTEXT of at least ``min_severity`` that arrived at or after ``since_s``."""
         for time_s, severity, text in reversed(self.status_texts):
             if time_s < since_s:
@@ -254,7 +222,7 @@ class VehicleCache:
     def store_home(self, item: Any) -> None:
         self.home = (item.latitude_deg, item.longitude_deg, item.absolute_altitude_m)
 
-    def store_status_text(self, item: StatusText) -> None:
+    def store_status_text(self, item: Any) -> None:
         self.status_texts.append((self._clock(), int(item.type), item.text))
 
 
@@ -266,40 +234,3 @@ def convert_positions(caches: list[VehicleCache], origin: GeodeticOrigin) -> Non
     lat_deg, lon_deg, alt_m = np.array([cache.geodetic for cache in pending]).T
     for cache, pos_ned_m in zip(pending, geodetic_to_ned(lat_deg, lon_deg, alt_m, origin)):
         cache.set_position_ned(pos_ned_m)
-
-
-def start_streams(
-    telemetry: TelemetryAsync, cache: VehicleCache, on_status_text: Callable[[VehicleCache, StatusText], None]
-) -> list[asyncio.Task[None]]:
-    """Start one storing task per stream; the caller owns (and cancels) the returned tasks."""
-
-    def status_text(item: StatusText) -> None:
-        cache.store_status_text(item)
-        on_status_text(cache, item)
-
-    streams: list[tuple[AsyncIterator[Any], Callable[[Any], None]]] = [
-        (telemetry.subscribe_position(), cache.store_position),
-        (telemetry.subscribe_velocity_ned(), cache.store_velocity),
-        (telemetry.subscribe_heading(), cache.store_heading),
-        (telemetry.subscribe_armed(), cache.store_armed),
-        (telemetry.subscribe_flight_mode(), cache.store_flight_mode),
-        (telemetry.subscribe_landed_state(), cache.store_landed_state),
-        (telemetry.subscribe_in_air(), cache.store_in_air),
-        (telemetry.subscribe_health(), cache.store_health),
-        (telemetry.subscribe_battery(), cache.store_battery),
-        (telemetry.subscribe_gps_info(), cache.store_gps_info),
-        (telemetry.subscribe_home(), cache.store_home),
-        (telemetry.subscribe_status_text(), status_text),
-    ]
-    return [
-        asyncio.create_task(
-            _store_each(stream, store, cache), name=f"telemetry-{cache.system_id}-{store.__name__}"
-        )
-        for stream, store in streams
-    ]
-
-
-async def _store_each(stream: AsyncIterator[Any], store: Callable[[Any], None], cache: VehicleCache) -> None:
-    async for item in stream:
-        store(item)
-        cache.changed.set()

@@ -22,6 +22,7 @@ from typing import Any, Self, TextIO
 
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.headless import emulated
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.schema import Mission
 from groundstation.server.endpoint import claim_socket_path
 from groundstation.server.protocol import (
@@ -276,7 +277,7 @@ async def serve(mission: Mission, path: Path, *, log_path: Path | None, exit_whe
 
     limits = mission.limits
     try:
-        async with Station(mission, log_path=log_path, on_event=record) as station:
+        async with Station(mission, log_path=log_path, on_event=record, link_factory=MavsdkFleetLink) as station:
             watch = OperatorWatch(station, after_s=limits.no_operator_after_s, action=limits.no_operator_action,
                                   exit_when_idle=exit_when_idle)  # fmt: skip
             async with ControlServer(station, history, watch, path, sim_pid=sim_pid):

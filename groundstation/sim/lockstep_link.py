@@ -1,21 +1,21 @@
-"""The fleet link of the lockstep simulator: :class:`FleetLink`'s methods and semantics, without MAVSDK.
+"""The fleet link of the lockstep simulator: the ``FleetLink`` protocol over MAVLink datagrams, without MAVSDK.
 
-It speaks MAVLink 2 (pymavlink's message definitions, framed and parsed here) over datagram endpoints of the
+What the station makes of the vehicles' answers (confirmations, refusal reasons, waits, the connect sequence) is
+:class:`~groundstation.link.base.LinkBase`, shared with the MAVSDK link; this module is the wire under it. It speaks MAVLink 2 (pymavlink's message definitions, framed and parsed here) over datagram endpoints of the
 running loop -- in lockstep the in-memory network of :class:`~groundstation.sim.virtual_loop.VirtualTimeLoop` --
-and reproduces what MAVSDK 4.1 does on the wire and what :class:`~groundstation.link.fleet.FleetLink` makes of it
-(the measured contract: /work/shared/notes/mavsdk4-contract.md):
+and reproduces what MAVSDK 4.1 does on the wire (the measured contract: /work/shared/notes/mavsdk4-contract.md):
 
 - discovery on a vehicle's first HEARTBEAT from component 1; "disconnected" 3 s after its last one;
 - armed, flight mode and health change only on HEARTBEAT (1 Hz, each vehicle's own phase); positions from
-  GLOBAL_POSITION_INT at the requested rate (SET_MESSAGE_INTERVAL, as ``FleetLink._set_rates``), converted into
+  GLOBAL_POSITION_INT at the requested rate (SET_MESSAGE_INTERVAL, as ``MavsdkVehicle.set_rates``), converted into
   the common NED frame around the shared origin with ``core.frames`` (the same ``VehicleCache`` as the real link);
 - COMMAND_LONG for arm/disarm/kill/takeoff/land, DO_SET_MODE (176) for hold/offboard/RTL with MAVSDK's
   parameters, sent up to 4 times 0.5 s apart, ``TIMEOUT`` after 2 s; same-id commands serialised per vehicle;
-  an ACK's result mapped to MAVSDK's result names, a refusal explained by the vehicle's STATUSTEXT as FleetLink does;
+  an ACK's result mapped to MAVSDK's result names (a :class:`~groundstation.link.base.WireError`);
 - PARAM_SET / PARAM_REQUEST_READ of MIS_TAKEOFF_ALT answered by PARAM_VALUE, set and read back with retries;
 - velocity setpoints as SET_POSITION_TARGET_LOCAL_NED (type mask 0x9C7), the last one resent every 50 ms until
   stopped; MAVSDK's own streaming stops once a HEARTBEAT shows a non-OFFBOARD mode more than 3 s after
-  ``start()`` or the first setpoint, and ``start()`` then fails with NO_SETPOINT_SET (FleetLink re-primes).
+  ``start()`` or the first setpoint, and ``start()`` then fails with NO_SETPOINT_SET (the link re-primes).
 
 Differences on purpose: streams the station never reads (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
 VFR_HUD) are switched off at discovery (saves the emulator's framing; MAVSDK leaves them on); no GCS
@@ -35,20 +35,10 @@ from typing import Any, NamedTuple, Self
 from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.core.frames import GeodeticOrigin
-from groundstation.errors import CommandRefused, LinkError
-from groundstation.link.fleet import (
-    ARM_CONFIRM_S,
-    DROPPED_POSITION_AGE_S,
-    MODE_CONFIRM_S,
-    PARAM_DEADLINE_S,
-    PARAM_RETRY_PAUSE_S,
-    PARAM_TOLERANCE,
-    STATUS_TEXT_GRACE_S,
-    STATUS_TEXT_LOOKBACK_S,
-    VehicleLinkSpec,
-)
-from groundstation.link.telemetry import NO_HEALTH_REPORT, VehicleCache, VehicleTelemetry, convert_positions
-from groundstation.link.urls import ConnectionUrl, parse_connection
+from groundstation.errors import LinkError
+from groundstation.link.base import LinkBase, LinkVehicle, WireError
+from groundstation.link.telemetry import status_level
+from groundstation.link.types import ActionFailed, Failure, VehicleLinkSpec
 from groundstation.state import Event
 
 M = mavlink
@@ -77,16 +67,6 @@ _FIX = {0: "NO_GPS", 1: "NO_FIX", 2: "FIX_2D", 3: "FIX_3D", 4: "FIX_DGPS", 5: "R
 _ACTION_RESULT = {1: "COMMAND_DENIED", 2: "COMMAND_DENIED", 3: "UNSUPPORTED", 4: "FAILED"}
 _OFFBOARD_RESULT = {1: "COMMAND_DENIED", 2: "COMMAND_DENIED", 4: "FAILED"}
 SENSOR_GPS, SENSOR_PREARM = 0x20, 0x10000000
-MAVSDK_WARNING, MAVSDK_ERROR = 3, 4  # StatusTextType: MAVSDK counts severity up, MAVLink down (7 - severity)
-
-
-class MavlinkError(Exception):
-    """What a MAVSDK call would raise: ``result`` is MAVSDK's result name (COMMAND_DENIED, TIMEOUT, ...)."""
-
-    def __init__(self, result: str, origin: str) -> None:
-        super().__init__(f"{result}; origin: {origin}")
-        self.result = result
-
 
 # -- MAVLink 2 framing and parsing -------------------------------------------------------------------------
 
@@ -267,10 +247,7 @@ class _StatusText(NamedTuple):
 
 
 @dataclass
-class _Vehicle:
-    spec: VehicleLinkSpec
-    url: ConnectionUrl
-    cache: VehicleCache
+class _Vehicle(LinkVehicle):
     transport: asyncio.DatagramTransport | None = None
     remote: tuple[str, int] | None = None
     discovered: bool = False
@@ -283,17 +260,68 @@ class _Vehicle:
     command_locks: dict[int, asyncio.Lock] = field(default_factory=dict)
     params: dict[str, asyncio.Future[float]] = field(default_factory=dict)
     tasks: list[asyncio.Task[Any]] = field(default_factory=list)
-    # setpoints: the station's side (FleetLink) ...
+    wire: _Wire | None = None
+    # setpoints: the station's side (the MAVSDK link's sender; LinkVehicle has the newest accepted one) ...
     pending_setpoint: tuple[float, float, float, float] | None = None  # newest not yet handed over
     send_scheduled: bool = False
-    last_setpoint: tuple[float, float, float, float] | None = None  # newest accepted (None after stop)
-    setpoint_time_s: float = -math.inf
     # ... and MAVSDK's own streaming
     streaming: bool = False
     stream_wire: bytes | None = None  # packed SET_POSITION_TARGET_LOCAL_NED payload being streamed
     stream_since_s: float = -math.inf  # first setpoint of this stream, or the last start()
     resend: asyncio.TimerHandle | None = None
     sent_s: float = -math.inf  # last setpoint sent (by the app's call or a resend)
+
+
+class _Wire:
+    """One vehicle's requests as MAVSDK's Action/Offboard calls put them on the wire (``VehicleWire``)."""
+
+    def __init__(self, link: LockstepLink, v: _Vehicle) -> None:
+        self._link, self._v = link, v
+
+    async def arm(self) -> None:
+        link, v = self._link, self._v
+        if v.cache.flight_mode in ("MISSION", "RETURN_TO_LAUNCH"):  # MAVSDK holds first (src)
+            await link._set_mode(v, 4, 3, "hold()", _ACTION_RESULT)
+        await link._command_long(v, M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm()", _ACTION_RESULT)
+
+    async def disarm(self) -> None:
+        await self._link._command_long(self._v, M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), "disarm()", _ACTION_RESULT)
+
+    async def kill(self) -> None:
+        await self._link._command_long(self._v, M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0), "kill()",
+                                       _ACTION_RESULT)  # fmt: skip
+
+    async def takeoff(self) -> None:
+        await self._link._command_long(self._v, M.MAV_CMD_NAV_TAKEOFF, (), "takeoff()", _ACTION_RESULT)
+
+    async def land(self) -> None:
+        await self._link._command_long(self._v, M.MAV_CMD_NAV_LAND, (), "land()", _ACTION_RESULT)
+
+    async def hold(self) -> None:
+        await self._link._set_mode(self._v, 4, 3, "hold()", _ACTION_RESULT)
+
+    async def return_to_launch(self) -> None:
+        await self._link._set_mode(self._v, 4, 5, "return_to_launch()", _ACTION_RESULT)
+
+    async def set_takeoff_altitude(self, altitude_m: float) -> None:
+        await self._link._param(self._v, "MIS_TAKEOFF_ALT", altitude_m)
+
+    async def get_takeoff_altitude(self) -> float:
+        return await self._link._param(self._v, "MIS_TAKEOFF_ALT", None)
+
+    async def offboard_start(self) -> None:
+        link, v = self._link, self._v
+        if not v.streaming:
+            raise WireError("NO_SETPOINT_SET", "start()", Failure.NOT_READY)
+        v.stream_since_s = link._clock()
+        await link._set_mode(v, 6, 0, "start()", _OFFBOARD_RESULT)
+
+    async def offboard_stop(self) -> None:
+        self._link._stop_stream(self._v)
+        await self._link._set_mode(self._v, 4, 3, "stop()", _OFFBOARD_RESULT)
+
+    async def prime(self, setpoint: tuple[float, float, float, float]) -> None:
+        self._link._set_velocity_ned(self._v, setpoint)
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -304,8 +332,9 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.link._receive(self.vehicle, data, addr)
 
 
-class LockstepLink:
-    """FleetLink's interface (what Station calls) over MAVLink datagrams on the running loop's endpoints."""
+
+class LockstepLink(LinkBase[_Vehicle]):
+    """The FleetLink protocol (what Station calls) over MAVLink datagrams on the running loop's endpoints."""
 
     def __init__(
         self,
@@ -317,25 +346,15 @@ class LockstepLink:
         telemetry_rate_hz: float = 20.0,
         quiet_unused_streams: bool = True,
     ) -> None:
-        if not specs:
-            raise LinkError("no vehicles given")
-        self._vehicles: dict[int, _Vehicle] = {}
-        for spec in specs:
-            if spec.system_id in self._vehicles:
-                raise LinkError(f"vehicle {spec.system_id} is listed twice")
-            url = parse_connection(spec.connection)
-            if url.listen_port is None:
-                raise LinkError(f"vehicle {spec.system_id}: the lockstep link listens (udpin) only, "
-                                f"not on {url.mavsdk_url}")  # fmt: skip
-            self._vehicles[spec.system_id] = _Vehicle(spec, url, VehicleCache(spec.system_id, clock))
-        self._first_id = specs[0].system_id
-        self._origin = origin
-        self._clock = clock
-        self._on_event = on_event
-        self._rate_hz = telemetry_rate_hz
+        super().__init__(specs, _Vehicle, origin=origin, clock=clock, on_event=on_event,
+                         telemetry_rate_hz=telemetry_rate_hz)  # fmt: skip
+        for v in self._vehicles.values():
+            if v.url.listen_port is None:
+                raise LinkError(f"vehicle {v.spec.system_id}: the lockstep link listens (udpin) only, "
+                                f"not on {v.url.mavsdk_url}")  # fmt: skip
+            v.wire = _Wire(self, v)
         self._quiet_unused = quiet_unused_streams
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._systems_changed = asyncio.Event()
         self._boot_s = 0.0
         self._to_ned: NedConverter | None = None  # set with the origin (connect)
 
@@ -375,192 +394,39 @@ class LockstepLink:
                 v.transport.close()
                 v.transport = None
 
-    async def connect(self, timeout_s: float = 10.0, require_healthy: bool = False) -> None:
-        """As FleetLink.connect: every vehicle discovered, telemetry rates set, state reported, origin fixed."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while True:
-            missing = [v for v in self._vehicles.values() if not v.discovered]
-            if not missing:
-                break
-            remaining = deadline - loop.time()
-            if remaining <= 0:
-                raise LinkError(
-                    f"{_plural('vehicle', [v.spec.system_id for v in missing])} not found on "
-                    + ", ".join(v.url.mavsdk_url for v in missing) + f" within {timeout_s:g} s")  # fmt: skip
-            self._systems_changed.clear()
-            try:
-                await asyncio.wait_for(self._systems_changed.wait(), min(remaining, 0.5))
-            except TimeoutError:
-                pass
-        await asyncio.gather(*(self._set_rates(v) for v in self._vehicles.values()))
-        everyone = list(self._vehicles)
-        await self._wait_all(everyone, lambda t: t.health_detail != NO_HEALTH_REPORT, deadline, "sent no state")
-        if self._origin is None:
-            await self._wait_all([self._first_id], lambda t: t.home is not None, deadline,
-                                 "sent no home position (origin)")  # fmt: skip
-            home = self.telemetry(self._first_id).home
-            assert home is not None
-            self._origin = GeodeticOrigin(*home)
-        for v in self._vehicles.values():
-            v.cache.set_origin(self._origin)
-        self._to_ned = NedConverter(self._origin)
-        if require_healthy:
-            await self._wait_all(everyone, lambda t: t.health_ok, deadline, "not healthy")
 
-    @property
-    def origin(self) -> GeodeticOrigin | None:
-        return self._origin
+    # -- LinkBase hooks --------------------------------------------------------------------------------------
 
-    @property
-    def system_ids(self) -> list[int]:
-        return list(self._vehicles)
+    def _wire(self, vehicle: _Vehicle) -> _Wire:
+        assert vehicle.wire is not None
+        return vehicle.wire
 
-    # -- telemetry -------------------------------------------------------------------------------------------
+    def _discovered(self, vehicle: _Vehicle) -> bool:
+        return vehicle.discovered
 
-    def telemetry(self, system_id: int) -> VehicleTelemetry:
-        return self._vehicle(system_id).cache.snapshot()
+    def _origin_fixed(self, origin: GeodeticOrigin) -> None:
+        self._to_ned = NedConverter(origin)
 
-    def all_telemetry(self) -> dict[int, VehicleTelemetry]:
-        if self._origin is not None:
-            convert_positions([v.cache for v in self._vehicles.values()], self._origin)
-        return {sid: v.cache.snapshot() for sid, v in self._vehicles.items()}
-
-    async def wait_until(
-        self, predicate: Callable[[VehicleTelemetry], bool], system_id: int, timeout_s: float, what: str
-    ) -> VehicleTelemetry:
-        return await self._wait(predicate, system_id, timeout_s, what, command=what)
-
-    async def _wait(self, predicate: Callable[[VehicleTelemetry], bool], system_id: int, timeout_s: float,
-                    what: str, command: str) -> VehicleTelemetry:  # fmt: skip
-        cache = self._vehicle(system_id).cache
-        was_connected = cache.connected
-
-        def dropped() -> bool:
-            position_age_s = cache.snapshot().link_age_s(self._clock())
-            return was_connected and not cache.connected and position_age_s > DROPPED_POSITION_AGE_S
-
-        await cache.wait_for(lambda: dropped() or predicate(cache.snapshot()), timeout_s)
-        snapshot = cache.snapshot()
-        if predicate(snapshot):
-            return snapshot
-        if not snapshot.connected:
-            raise LinkError(f"vehicle {system_id} lost: no heartbeat (waiting for {what})")
-        raise CommandRefused(
-            f"{what} not reached within {timeout_s:g} s (mode {snapshot.flight_mode}, "
-            f"{'armed' if snapshot.armed else 'disarmed'}, {snapshot.landed_state.lower()})",
-            system_id=system_id, command=command)  # fmt: skip
-
-    # -- actions (MAVSDK's wire behaviour, FleetLink's confirmations) ----------------------------------------
-
-    async def arm(self, system_id: int) -> None:
-        v = self._bound(system_id)
-
-        async def send_arm() -> None:
-            if v.cache.flight_mode in ("MISSION", "RETURN_TO_LAUNCH"):  # MAVSDK holds first (src)
-                await self._set_mode(v, 4, 3, "hold()", _ACTION_RESULT)
-            await self._command_long(v, M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm()", _ACTION_RESULT)
-
-        await self._command(v, "arm", send_arm)
-        await self._wait(lambda t: t.armed, system_id, ARM_CONFIRM_S, "armed", "arm")
-
-    async def disarm(self, system_id: int) -> None:
-        v = self._bound(system_id)
-        await self._command(v, "disarm", lambda: self._command_long(
-            v, M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), "disarm()", _ACTION_RESULT))  # fmt: skip
-        await self._wait(lambda t: not t.armed, system_id, ARM_CONFIRM_S, "disarmed", "disarm")
-
-    async def kill(self, system_id: int) -> None:
-        v = self._bound(system_id)
-        await self._command(v, "kill", lambda: self._command_long(
-            v, M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0), "kill()", _ACTION_RESULT))  # fmt: skip
-
-    async def takeoff(self, system_id: int, altitude_m: float) -> None:
-        v = self._bound(system_id)
-        if not altitude_m > 0:
-            raise CommandRefused(f"takeoff altitude must be above 0 m, got {altitude_m}", system_id=system_id,
-                                 command="takeoff")  # fmt: skip
-        await self._set_takeoff_altitude(v, float(altitude_m))
-        await self._command(v, "takeoff", lambda: self._command_long(
-            v, M.MAV_CMD_NAV_TAKEOFF, (), "takeoff()", _ACTION_RESULT))  # fmt: skip
-
-    async def _set_takeoff_altitude(self, v: _Vehicle, altitude_m: float) -> int:
-        """FleetLink's set-and-read-back of MIS_TAKEOFF_ALT, retried within PARAM_DEADLINE_S."""
-        deadline_s = self._clock() + PARAM_DEADLINE_S
-        tries, last = 0, ""
-        while True:
-            tries += 1
-            try:
-                await self._param(v, "MIS_TAKEOFF_ALT", altitude_m)
-                read_m = await self._param(v, "MIS_TAKEOFF_ALT", None)
-            except MavlinkError as exc:
-                last = exc.result
-            else:
-                if abs(read_m - altitude_m) <= PARAM_TOLERANCE:
-                    if tries > 1:
-                        self._emit("link", f"vehicle {v.spec.system_id}: MIS_TAKEOFF_ALT {altitude_m:g} m "
-                                   f"confirmed after {tries} tries", v.spec.system_id, "warning")  # fmt: skip
-                    return tries
-                last = f"read back {read_m:g} m"
-            if self._clock() + PARAM_RETRY_PAUSE_S >= deadline_s:
-                raise CommandRefused(f"MIS_TAKEOFF_ALT {altitude_m:g} m not confirmed after {tries} tries in "
-                                     f"{PARAM_DEADLINE_S:g} s (last: {last})", system_id=v.spec.system_id,
-                                     command="takeoff")  # fmt: skip
-            await asyncio.sleep(PARAM_RETRY_PAUSE_S)
-
-    async def round_trip_s(self, system_id: int) -> float:
-        """FleetLink's timed parameter read: the link's round trip, seconds."""
-        v = self._bound(system_id)
-        started_s = self._clock()
-        try:
-            await self._param(v, "MIS_TAKEOFF_ALT", None)
-        except MavlinkError as exc:
-            raise CommandRefused(exc.result, system_id=system_id, command="round trip") from exc
-        return self._clock() - started_s
-
-    async def hold(self, system_id: int) -> None:
-        v = self._bound(system_id)
-        await self._command(v, "hold", lambda: self._set_mode(v, 4, 3, "hold()", _ACTION_RESULT))
-        await self._confirm_mode(v, "hold", ("HOLD",))
-
-    async def land(self, system_id: int) -> None:
-        v = self._bound(system_id)
-        await self._command(v, "land", lambda: self._command_long(v, M.MAV_CMD_NAV_LAND, (), "land()",
-                                                                   _ACTION_RESULT))  # fmt: skip
-
-    async def return_to_launch(self, system_id: int) -> None:
-        v = self._bound(system_id)
-        await self._command(v, "return to launch",
-                            lambda: self._set_mode(v, 4, 5, "return_to_launch()", _ACTION_RESULT))
-        await self._confirm_mode(v, "return to launch", ("RETURN_TO_LAUNCH", "LAND"))
+    # -- offboard and setpoints (the MAVSDK link's sender; MAVSDK's streaming below) ---------------------------
 
     async def start_offboard(self, system_id: int) -> None:
         v = self._bound(system_id)
         self._flush_setpoints(v)
         setpoint = v.last_setpoint
         if setpoint is None:
-            raise CommandRefused("no velocity setpoint sent yet", system_id=system_id, command="offboard")
-        try:
-            await self._command(v, "offboard", lambda: self._offboard_start(v))
-        except CommandRefused as refused:
-            cause = refused.__cause__
-            if not (isinstance(cause, MavlinkError) and cause.result == "NO_SETPOINT_SET"):
-                raise
-            self._set_velocity_ned(v, setpoint)  # MAVSDK stopped streaming on its own (pitfall 6): prime again
-            await self._command(v, "offboard", lambda: self._offboard_start(v))
-        await self._confirm_mode(v, "offboard", ("OFFBOARD",))
+            raise ActionFailed("no velocity setpoint sent yet", system_id=system_id, command="offboard",
+                               failure=Failure.NOT_READY)  # fmt: skip
+        await self._start_offboard(v, setpoint)
 
     async def stop_offboard(self, system_id: int) -> None:
         v = self._bound(system_id)
         v.pending_setpoint = None
         self._flush_setpoints(v)
-        v.last_setpoint = None
-        await self._command(v, "stop offboard", lambda: self._offboard_stop(v))
-        await self._confirm_mode(v, "stop offboard", ("HOLD",))
+        await self._stop_offboard(v)
 
     def send_velocity_ned_nowait(self, system_id: int, vel_ned_mps: tuple[float, float, float],
                                  yaw_deg: float) -> None:  # fmt: skip
-        """Latest wins; handed over on the next loop iteration (FleetLink's sender task), then resent by the
+        """Latest wins; handed over on the next loop iteration (the MAVSDK link's sender task), then resent by the
         'MAVSDK' stream every 50 ms until stopped."""
         v = self._bound(system_id)
         north, east, down = vel_ned_mps
@@ -583,33 +449,8 @@ class LockstepLink:
             self._set_velocity_ned(v, (0.0, 0.0, 0.0, yaw))
             v.tasks.append(loop.create_task(self._ignore_errors(self._set_mode(v, 4, 3, "hold()", _ACTION_RESULT))))
 
-    def setpoint_age_s(self, system_id: int) -> float:
-        return self._clock() - self._vehicle(system_id).setpoint_time_s
-
-    async def for_all(self, coro_fn: Callable[[int], Awaitable[Any]],
-                      system_ids: Sequence[int] | None = None) -> dict[int, Exception | None]:  # fmt: skip
-        ids = list(self._vehicles) if system_ids is None else list(system_ids)
-        results = await asyncio.gather(*(coro_fn(sid) for sid in ids), return_exceptions=True)
-        outcome: dict[int, Exception | None] = {}
-        for sid, result in zip(ids, results, strict=True):
-            if isinstance(result, BaseException) and not isinstance(result, Exception):
-                raise result
-            outcome[sid] = result if isinstance(result, Exception) else None
-        return outcome
 
     # -- MAVSDK-like protocol internals ----------------------------------------------------------------------
-
-    def _vehicle(self, system_id: int) -> _Vehicle:
-        try:
-            return self._vehicles[system_id]
-        except KeyError:
-            raise LinkError(f"vehicle {system_id} is not in this fleet ({_ids(self._vehicles)})") from None
-
-    def _bound(self, system_id: int) -> _Vehicle:
-        v = self._vehicle(system_id)
-        if not v.discovered:
-            raise LinkError(f"vehicle {system_id} has not been discovered on {v.url.mavsdk_url}")
-        return v
 
     def _send(self, v: _Vehicle, msg: mavlink.MAVLink_message) -> None:
         if v.transport is not None and v.remote is not None:
@@ -619,34 +460,11 @@ class LockstepLink:
         if v.transport is not None and v.remote is not None and v.stream_wire is not None:
             v.transport.sendto(v.framer.frame_payload(_SETPOINT.id, _SETPOINT.crc_extra, v.stream_wire), v.remote)
 
-    async def _command(self, v: _Vehicle, command: str, call: Callable[[], Awaitable[Any]]) -> None:
-        """FleetLink._command: a MAVSDK error becomes CommandRefused with the vehicle's own reason."""
-        started_s = self._clock()
-        try:
-            await call()
-        except MavlinkError as exc:
-            reason = await self._refusal_reason(v, started_s, exc)
-            raise CommandRefused(reason, system_id=v.spec.system_id, command=command) from exc
-
-    async def _refusal_reason(self, v: _Vehicle, started_s: float, exc: MavlinkError) -> str:
-        since_s = started_s - STATUS_TEXT_LOOKBACK_S
-        cache = v.cache
-        await cache.wait_for(lambda: cache.status_text_since(since_s) is not None, STATUS_TEXT_GRACE_S)
-        text = cache.status_text_since(since_s)
-        if text is not None:
-            return f"{text} ({exc.result})"
-        if exc.result == "TIMEOUT":
-            return "no answer from the vehicle (TIMEOUT)"
-        return exc.result.replace("_", " ").lower()
-
-    async def _confirm_mode(self, v: _Vehicle, command: str, modes: tuple[str, ...]) -> None:
-        await self._wait(lambda t: t.flight_mode in modes, v.spec.system_id, MODE_CONFIRM_S,
-                         f"flight mode {' or '.join(modes)}", command)  # fmt: skip
 
     async def _command_long(self, v: _Vehicle, command: int, params: tuple[float, ...], origin: str,
                             results: dict[int, str]) -> None:  # fmt: skip
         """Send COMMAND_LONG (unset params NaN) until ACKed, as MAVSDK: 4 sends 0.5 s apart, then TIMEOUT;
-        IN_PROGRESS stops the resends and waits up to 10 s for the final ACK. Raises MavlinkError."""
+        IN_PROGRESS stops the resends and waits up to 10 s for the final ACK. Raises WireError."""
         p = [*params, *([math.nan] * (7 - len(params)))]
         loop = asyncio.get_running_loop()
         lock = v.command_locks.setdefault(command, asyncio.Lock())
@@ -667,9 +485,9 @@ class LockstepLink:
                             break
                         result = final.result()
                     if result != M.MAV_RESULT_ACCEPTED:
-                        raise MavlinkError(results.get(result, "UNKNOWN"), origin)
+                        raise WireError(results.get(result, "UNKNOWN"), origin)
                     return
-                raise MavlinkError("TIMEOUT", origin)
+                raise WireError("TIMEOUT", origin, Failure.NO_ANSWER)
             finally:
                 v.acks.pop(command, None)
 
@@ -677,16 +495,6 @@ class LockstepLink:
         """DO_SET_MODE as MAVSDK sends it: p1 = custom mode enabled (+128 when the last HEARTBEAT said armed)."""
         base = 1 | (v.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         await self._command_long(v, M.MAV_CMD_DO_SET_MODE, (float(base), float(main), float(sub)), origin, results)
-
-    async def _offboard_start(self, v: _Vehicle) -> None:
-        if not v.streaming:
-            raise MavlinkError("NO_SETPOINT_SET", "start()")
-        v.stream_since_s = self._clock()
-        await self._set_mode(v, 6, 0, "start()", _OFFBOARD_RESULT)
-
-    async def _offboard_stop(self, v: _Vehicle) -> None:
-        self._stop_stream(v)
-        await self._set_mode(v, 4, 3, "stop()", _OFFBOARD_RESULT)
 
     async def _param(self, v: _Vehicle, name: str, value: float | None) -> float:
         """PARAM_SET (value given) or PARAM_REQUEST_READ, until the PARAM_VALUE echo; PARAMETER_ERROR after
@@ -704,18 +512,18 @@ class LockstepLink:
                 done, _ = await asyncio.wait((echo,), timeout=PARAM_RETRY_S)
                 if done:
                     return echo.result()
-            raise MavlinkError("PARAMETER_ERROR", origin)
+            raise WireError("PARAMETER_ERROR", origin)
         finally:
             v.params.pop(name, None)
 
     async def _set_rates(self, v: _Vehicle) -> None:
-        """FleetLink._set_rates on the wire: position (and velocity) at the telemetry rate, slower state."""
+        """``MavsdkVehicle.set_rates`` on the wire: position (and velocity) at the telemetry rate, slower state."""
         rates = [(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self._rate_hz), (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
                  (M.MAVLINK_MSG_ID_GPS_RAW_INT, 1.0), (M.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0)]  # fmt: skip
         results = await asyncio.gather(*(self._message_interval(v, msg_id, 1e6 / hz) for msg_id, hz in rates),
                                        return_exceptions=True)  # fmt: skip
         for result in results:
-            if isinstance(result, MavlinkError):
+            if isinstance(result, WireError):
                 self._emit("link", f"telemetry rate not set: {result}", v.spec.system_id, "warning")
             elif isinstance(result, BaseException):
                 raise result
@@ -743,7 +551,7 @@ class LockstepLink:
     async def _ignore_errors(coro: Awaitable[Any]) -> None:
         try:
             await coro
-        except MavlinkError:
+        except WireError:
             pass
 
     # -- setpoint streaming ----------------------------------------------------------------------------------
@@ -830,8 +638,7 @@ class LockstepLink:
                 severity = 7 - int(f[0])
                 text = f[1].split(b"\x00", 1)[0].decode(errors="replace")
                 cache.store_status_text(_StatusText(severity, text))
-                level = "error" if severity >= MAVSDK_ERROR else "warning" if severity >= MAVSDK_WARNING else "info"
-                self._emit("statustext", text, v.spec.system_id, level)
+                self._emit("statustext", text, v.spec.system_id, status_level(severity))
                 changed = True
             elif msg_id == M.MAVLINK_MSG_ID_PARAM_VALUE:
                 name = _field(msg_id, f, "param_id").split(b"\x00", 1)[0].decode(errors="replace")
@@ -905,25 +712,3 @@ class LockstepLink:
         assert self._loop is not None
         v.heartbeat_timer = self._loop.call_later(v.last_heartbeat_s + HEARTBEAT_TIMEOUT_S - now,
                                                   self._heartbeat_check, v)
-
-    async def _wait_all(self, system_ids: list[int], predicate: Callable[[VehicleTelemetry], bool],
-                        deadline: float, failure: str) -> None:  # fmt: skip
-        remaining = max(0.0, deadline - asyncio.get_running_loop().time())
-        failures = await self.for_all(lambda sid: self._wait(predicate, sid, remaining, failure, "connect"),
-                                      system_ids)  # fmt: skip
-        failed = [sid for sid, error in failures.items() if error is not None]
-        if failed:
-            details = "; ".join(f"{sid}: {self.telemetry(sid).health_detail or 'healthy'}" for sid in failed)
-            raise LinkError(f"{_plural('vehicle', failed)} {failure} in time ({details})")
-
-    def _emit(self, kind: str, text: str, system_id: int | None, level: str) -> None:
-        if self._on_event is not None:
-            self._on_event(Event(time_s=self._clock(), kind=kind, text=text, system_id=system_id, level=level))
-
-
-def _ids(ids: Sequence[int] | dict[int, Any]) -> str:
-    return ", ".join(str(i) for i in ids)
-
-
-def _plural(noun: str, ids: Sequence[int]) -> str:
-    return f"{noun}{'s' if len(ids) > 1 else ''} {_ids(ids)}"

@@ -13,6 +13,7 @@ from typing import Self
 import numpy as np
 
 from groundstation.headless import with_gcs_ports
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.loader import load_mission
 from groundstation.mission.schema import Mission
 from groundstation.state import StationSnapshot
@@ -81,7 +82,7 @@ class Flight:
             )
         )
         self.mission = with_gcs_ports(self.mission, gcs)
-        self.station = Station(self.mission, log_path=self.log_path)
+        self.station = Station(self.mission, log_path=self.log_path, link_factory=MavsdkFleetLink)
         try:
             await self.station.__aenter__()
             await self.station.connect()

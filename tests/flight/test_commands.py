@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from groundstation.errors import CommandRefused
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.station import Station
 from tests.flight.harness import Flight, mission
 
@@ -15,7 +16,7 @@ HOLD = "AUTO.LOITER"
 
 
 def test_commands_say_why_they_do_not_apply_before_connecting() -> None:
-    station = Station(mission("survey-line.yaml"))
+    station = Station(mission("survey-line.yaml"), link_factory=MavsdkFleetLink)
     assert station.check("connect") is None
     assert station.check("arm") == "not connected"
     assert station.check("arm", 9) == "no vehicle 9 in this mission"

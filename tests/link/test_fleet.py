@@ -1,7 +1,7 @@
 """The fleet link against the emulator: the real MAVSDK 4 client over UDP loopback, judged by ground truth.
 
 One emulated swarm (system ids 11-14, so ids are not 1..n) serves the module; each test opens its own
-FleetLink and flies a vehicle no other test flies, so the tests stay independent.
+MavsdkFleetLink and flies a vehicle no other test flies, so the tests stay independent.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import CommandRefused, LinkError
-from groundstation.link import FleetLink, VehicleLinkSpec
+from groundstation.link import MavsdkFleetLink, VehicleLinkSpec
 from groundstation.state import Event
 from sim_stub import Swarm, VehicleTruth, free_port_blocks, free_udp_ports
 
@@ -70,7 +70,7 @@ async def setpoints_stop_arriving(swarm: Swarm, system_id: int, timeout_s: float
         before = now
 
 
-async def take_off(fleet: FleetLink, swarm: Swarm, system_id: int, altitude_m: float) -> None:
+async def take_off(fleet: MavsdkFleetLink, swarm: Swarm, system_id: int, altitude_m: float) -> None:
     await fleet.arm(system_id)
     assert swarm.vehicle(system_id).armed
     await fleet.takeoff(system_id, altitude_m)
@@ -90,7 +90,7 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
         layout_ne_m=[(60.0, 60.0)],
     ):
         shuffled = [specs_of(swarm)[i] for i in (2, 0, 3, 1)]
-        async with FleetLink(shuffled, origin=origin_of(swarm)) as fleet:
+        async with MavsdkFleetLink(shuffled, origin=origin_of(swarm)) as fleet:
             await fleet.connect(timeout_s=10, require_healthy=True)
             assert sorted(fleet.all_telemetry()) == [11, 12, 13, 14]
             for _ in range(5):  # positions stay each vehicle's own while the stranger streams
@@ -110,7 +110,7 @@ async def test_vehicles_are_matched_by_system_id_and_strangers_ignored(
 
 
 async def test_default_origin_is_the_first_vehicles_home(swarm: Swarm) -> None:
-    async with FleetLink(specs_of(swarm)[1:]) as fleet:  # vehicle 12 first: its home is 4 m north of 11's
+    async with MavsdkFleetLink(specs_of(swarm)[1:]) as fleet:  # vehicle 12 first: its home is 4 m north of 11's
         await fleet.connect(timeout_s=10)
         assert fleet.origin is not None
         for truth in swarm.truth()[1:]:
@@ -121,17 +121,17 @@ async def test_default_origin_is_the_first_vehicles_home(swarm: Swarm) -> None:
 async def test_a_missing_vehicle_is_named_with_its_connection(swarm: Swarm) -> None:
     nobody = free_udp_ports(1)
     specs = [*specs_of(swarm), VehicleLinkSpec(15, f"udpin:127.0.0.1:{nobody}")]
-    async with FleetLink(specs) as fleet:
+    async with MavsdkFleetLink(specs) as fleet:
         with pytest.raises(LinkError, match=f"vehicle 15 not found on udpin://127.0.0.1:{nobody}"):
             await fleet.connect(timeout_s=3)
         assert fleet.telemetry(11).connected  # the others were found
 
 
 async def test_a_second_station_on_the_same_ports_is_refused(swarm: Swarm) -> None:
-    async with FleetLink(specs_of(swarm)) as first:
+    async with MavsdkFleetLink(specs_of(swarm)) as first:
         await first.connect(timeout_s=10)
         with pytest.raises(LinkError, match=f"UDP port {swarm.gcs_ports[0]} .* already in use"):
-            async with FleetLink(specs_of(swarm)):
+            async with MavsdkFleetLink(specs_of(swarm)):
                 pass
         before_s = first.telemetry(11).position_time_s
         await first.wait_until(
@@ -145,12 +145,12 @@ async def test_a_taken_port_is_refused_before_connecting() -> None:
         squatter.bind(("0.0.0.0", 0))
         port = squatter.getsockname()[1]
         with pytest.raises(LinkError, match=f"UDP port {port}"):
-            async with FleetLink([VehicleLinkSpec(1, f"udpin://127.0.0.1:{port}")]):
+            async with MavsdkFleetLink([VehicleLinkSpec(1, f"udpin://127.0.0.1:{port}")]):
                 pass
 
 
 async def test_arm_takeoff_hold_land_confirmed_by_truth(swarm: Swarm) -> None:
-    async with FleetLink(specs_of(swarm)) as fleet:
+    async with MavsdkFleetLink(specs_of(swarm)) as fleet:
         await fleet.connect(timeout_s=10, require_healthy=True)
         await take_off(fleet, swarm, 12, 3.0)
         await fleet.hold(12)
@@ -167,7 +167,7 @@ async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
     swarm.inject(13, "refuse_arming", reason="Preflight Fail: baro missing")
     events: list[Event] = []
     try:
-        async with FleetLink(specs_of(swarm), on_event=events.append) as fleet:
+        async with MavsdkFleetLink(specs_of(swarm), on_event=events.append) as fleet:
             await fleet.connect(timeout_s=10)
             with pytest.raises(CommandRefused) as refused:
                 await fleet.arm(13)
@@ -181,7 +181,7 @@ async def test_a_refused_arm_carries_the_vehicles_reason(swarm: Swarm) -> None:
 
 
 async def test_kill_stops_the_motors_at_once(swarm: Swarm) -> None:
-    async with FleetLink(specs_of(swarm)) as fleet:
+    async with MavsdkFleetLink(specs_of(swarm)) as fleet:
         await fleet.connect(timeout_s=10, require_healthy=True)
         await fleet.arm(13)
         await fleet.kill(13)
@@ -192,7 +192,7 @@ async def test_kill_stops_the_motors_at_once(swarm: Swarm) -> None:
 async def test_offboard_velocity_moves_vehicles_while_another_link_is_down(swarm: Swarm) -> None:
     velocities = {11: (0.0, 1.0, 0.0), 14: (1.0, 0.0, 0.0)}  # NED m/s: 11 flies east, 14 north
     flyers = list(velocities)
-    async with FleetLink(specs_of(swarm)) as fleet:
+    async with MavsdkFleetLink(specs_of(swarm)) as fleet:
         await fleet.connect(timeout_s=10, require_healthy=True)
         with pytest.raises(CommandRefused, match="no velocity setpoint sent yet"):
             await fleet.start_offboard(14)
@@ -247,7 +247,7 @@ async def test_takeoff_altitude_survives_a_lossy_radio_and_is_read_back() -> Non
     gcs, vehicles = free_port_blocks(1)
     with Swarm(count=1, gcs_base_port=gcs, vehicle_base_port=vehicles, seed=7) as lossy:
         events: list[Event] = []
-        async with FleetLink(specs_of(lossy), on_event=events.append) as fleet:
+        async with MavsdkFleetLink(specs_of(lossy), on_event=events.append) as fleet:
             await fleet.connect(timeout_s=10, require_healthy=True)
             await fleet.arm(1)
             lossy.inject(1, "packet_loss", up_pct=35, down_pct=35)
@@ -268,7 +268,7 @@ async def test_takeoff_altitude_survives_a_lossy_radio_and_is_read_back() -> Non
 async def test_a_position_stream_below_what_the_loop_needs_is_warned_about(swarm: Swarm) -> None:
     events: list[Event] = []
     spec = specs_of(swarm)[2]  # vehicle 13: only listened to here
-    async with FleetLink([spec], origin=origin_of(swarm), on_event=events.append, telemetry_rate_hz=20.0) as fleet:
+    async with MavsdkFleetLink([spec], origin=origin_of(swarm), on_event=events.append, telemetry_rate_hz=20.0) as fleet:
         await fleet.connect(timeout_s=10)
         engine = swarm.engine
         telemetry = engine.telemetry[engine.index_of(13)]

@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.errors import LinkError
-from groundstation.link import FleetLink, VehicleLinkSpec
+from groundstation.link import MavsdkFleetLink, VehicleLinkSpec
 from groundstation.state import Event
 from sim_stub import Swarm, free_port_blocks
 from tests.link.test_fleet import truth_until
@@ -34,7 +34,7 @@ def connections(kind: str, swarm: Swarm, gcs: int, veh: int) -> list[str]:
     return [shared, shared]
 
 
-async def short_flight(fleet: FleetLink, swarm: Swarm) -> None:
+async def short_flight(fleet: MavsdkFleetLink, swarm: Swarm) -> None:
     """Both vehicles: arm, take off to 1.5 m, 1.5 s of offboard velocity (each its own direction), land."""
     async def take_off(sid: int) -> None:
         await fleet.arm(sid)
@@ -69,7 +69,7 @@ async def fly_over(kind: str, signed: bool) -> dict[str, int]:
     with Swarm(count=2, gcs_base_port=gcs, vehicle_base_port=veh, response="fast", link=kind, profile="light",
                signing_key=key, params={"COM_DISARM_LAND": 0.5}) as swarm:
         specs = [VehicleLinkSpec(sid, url) for sid, url in zip((1, 2), connections(kind, swarm, gcs, veh))]
-        async with FleetLink(specs, signing_key=key) as fleet:
+        async with MavsdkFleetLink(specs, signing_key=key) as fleet:
             await fleet.connect(timeout_s=15, require_healthy=True)
             await short_flight(fleet, swarm)
             counters = fleet.relay_counters()
@@ -93,7 +93,7 @@ async def test_a_wrong_signing_key_is_refused_by_both_sides() -> None:
     gcs, veh = free_port_blocks(1)
     with Swarm(count=1, gcs_base_port=gcs, vehicle_base_port=veh, response="fast", signing_key=KEY) as swarm:
         events: list[Event] = []
-        async with FleetLink([VehicleLinkSpec(1, f"udpout://127.0.0.1:{veh}")], on_event=events.append,
+        async with MavsdkFleetLink([VehicleLinkSpec(1, f"udpout://127.0.0.1:{veh}")], on_event=events.append,
                              signing_key=bytes(32)) as fleet:
             with pytest.raises(LinkError, match="vehicle 1 not found .*unsigned or wrongly signed"):
                 await fleet.connect(timeout_s=2)

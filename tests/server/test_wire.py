@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from groundstation.cli import main
 from groundstation.errors import CommandRefused, GroundStationError
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.loader import parse_mission
 from groundstation.server.client import StationClient
 from groundstation.server.protocol import snapshot_from_wire, snapshot_to_wire
@@ -37,7 +38,8 @@ async def served(tmp_path: Path) -> AsyncIterator[tuple[Station, Path]]:
                       for i, r in enumerate(roles))  # fmt: skip
     history = EventHistory()
     path = tmp_path / "run" / "station.sock"
-    async with Station(parse_mission(MISSION.format(fleet=fleet)), on_event=history.append) as station:
+    async with Station(parse_mission(MISSION.format(fleet=fleet)), on_event=history.append,
+                       link_factory=MavsdkFleetLink) as station:
         watch = OperatorWatch(station, after_s=60, action="land", exit_when_idle=False)
         station.note("info", "before anyone attached")
         async with ControlServer(station, history, watch, path):

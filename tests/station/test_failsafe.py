@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from groundstation.failsafe import FailsafeMonitor
-from groundstation.link.telemetry import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 from groundstation.mission.loader import load_mission
 from groundstation.state import LinkStatus
 from tests.flight.harness import MISSIONS
