@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -28,6 +29,7 @@ RATE_WINDOW_S = 2.0  # the position stream's rate is measured over this window
 UNCHANGED_POSITION_M = 0.01
 UNCHANGED_VELOCITY_MPS = 0.01
 METRES_PER_DEG_LAT = 111_320.0
+CLOCK_RESOLUTION_S = time.get_clock_info("monotonic").resolution  # what asyncio's loops treat as "now"
 STATUS_WARNING, STATUS_ERROR = 3, 4  # MAVSDK's StatusTextType values (severity counts up, MAVLink's down)
 
 
@@ -111,8 +113,8 @@ class VehicleCache:
         deadline = loop.time() + timeout_s
         while not test():
             remaining = deadline - loop.time()
-            if remaining <= 0:
-                return False
+            if remaining <= CLOCK_RESOLUTION_S:  # asyncio runs a timer this near at once, without moving a
+                return False  # virtual clock on: waiting again would wake at the same instant forever
             self.changed.clear()
             try:
                 await asyncio.wait_for(self.changed.wait(), remaining)
