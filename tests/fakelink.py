@@ -19,15 +19,23 @@ import asyncio
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Self
+from typing import Any, Self
 
 import numpy as np
 
 from groundstation.core.frames import GeodeticOrigin, ned_to_geodetic
 from groundstation.link.base import LinkBase, LinkVehicle, WireError
-from groundstation.link.telemetry import STATUS_ERROR, VehicleCache, status_level
+from groundstation.link.telemetry import (
+    STATUS_ERROR,
+    Heading,
+    Health,
+    Named,
+    Position,
+    StatusTextItem,
+    Velocity,
+    status_level,
+)
 from groundstation.link.types import Failure, VehicleLinkSpec
-from groundstation.link.urls import ConnectionUrl
 from groundstation.mission.schema import Mission
 from groundstation.state import Event
 
@@ -39,38 +47,6 @@ HEARTBEAT_TIMEOUT_S = 3.0  # MAVSDK: "disconnected" this long after the last hea
 OFFBOARD_LOSS_S = 1.0  # PX4's COM_OF_LOSS_T: no setpoint this long in OFFBOARD -> HOLD
 VELOCITY_TAU_S = 0.3  # first-order lag of the velocity response
 CLIMB_MPS, DESCENT_MPS, RTL_MPS = 1.5, 1.0, 3.0
-
-
-class _Named(NamedTuple):
-    name: str
-
-
-class _Position(NamedTuple):
-    latitude_deg: float
-    longitude_deg: float
-    absolute_altitude_m: float
-
-
-class _Velocity(NamedTuple):
-    north_m_s: float
-    east_m_s: float
-    down_m_s: float
-
-
-class _Heading(NamedTuple):
-    heading_deg: float
-
-
-class _Health(NamedTuple):
-    is_global_position_ok: bool = True
-    is_local_position_ok: bool = True
-    is_home_position_ok: bool = True
-    is_armable: bool = True
-
-
-class _StatusText(NamedTuple):
-    type: int
-    text: str
 
 
 @dataclass
@@ -311,7 +287,7 @@ class FakeLink(LinkBase[_Vehicle]):
 
     def status_text(self, system_id: int, text: str) -> None:
         """The vehicle says ``text`` (an error STATUSTEXT), as PX4 does when it refuses."""
-        self._vehicles[system_id].cache.store_status_text(_StatusText(STATUS_ERROR, text))
+        self._vehicles[system_id].cache.store_status_text(StatusTextItem(STATUS_ERROR, text))
         self._emit("statustext", text, system_id, status_level(STATUS_ERROR))
 
     # -- the vehicles --------------------------------------------------------------------------------------
@@ -322,7 +298,7 @@ class FakeLink(LinkBase[_Vehicle]):
             assert vehicle.truth is not None
             ref = self._fleet.reference
             lat, lon, alt = ned_to_geodetic(vehicle.truth.home_ned_m, ref)
-            vehicle.cache.store_home(_Position(float(lat), float(lon), float(alt)))
+            vehicle.cache.store_home(Position(float(lat), float(lon), float(alt)))
         while True:
             now = self._clock()
             for vehicle in self._vehicles.values():
@@ -345,19 +321,19 @@ class FakeLink(LinkBase[_Vehicle]):
             return
         if not truth.frozen or cache.geodetic is None:
             lat, lon, alt = ned_to_geodetic(truth.pos_ned_m, self._fleet.reference)
-            position = _Position(float(lat), float(lon), float(alt))
-            velocity = _Velocity(*(float(x) for x in truth.vel_ned_mps))
+            position = Position(float(lat), float(lon), float(alt))
+            velocity = Velocity(*(float(x) for x in truth.vel_ned_mps))
         else:
-            position, velocity = _Position(*cache.geodetic), _Velocity(*cache.vel_ned_mps)  # type: ignore[misc]
+            position, velocity = Position(*cache.geodetic), Velocity(*cache.vel_ned_mps)  # type: ignore[misc]
         cache.connected = True
         cache.store_armed(truth.armed)
-        cache.store_flight_mode(_Named(truth.mode))
-        cache.store_landed_state(_Named(_landed_state(truth)))
+        cache.store_flight_mode(Named(truth.mode))
+        cache.store_landed_state(Named(_landed_state(truth)))
         cache.store_in_air(truth.in_air)
-        cache.store_health(_Health())
+        cache.store_health(Health())
         cache.store_position(position)
         cache.store_velocity(velocity)
-        cache.store_heading(_Heading(0.0))
+        cache.store_heading(Heading(0.0))
         cache.changed.set()
 
 

@@ -3,7 +3,7 @@
 MAVSDK's subscription queues are unbounded (pitfall 8), so every consumer only stores the newest item; readers
 take an immutable :class:`VehicleTelemetry` snapshot whenever they like, without awaiting anything. The stores
 take MAVSDK-shaped items (attribute names of MAVSDK's telemetry types) but this module imports no mavsdk: the
-lockstep link feeds the same cache from its own MAVLink parsing.
+lockstep link and the tests' fake feed the same cache with the items below.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -36,6 +36,49 @@ STATUS_WARNING, STATUS_ERROR = 3, 4  # MAVSDK's StatusTextType values (severity 
 def status_level(severity: int) -> str:
     """The event level of a STATUSTEXT of MAVSDK ``severity``."""
     return "error" if severity >= STATUS_ERROR else "warning" if severity >= STATUS_WARNING else "info"
+
+
+# -- MAVSDK-shaped items for the store_* methods, for links that do not get them from MAVSDK -------------
+
+class Position(NamedTuple):
+    latitude_deg: float
+    longitude_deg: float
+    absolute_altitude_m: float
+
+
+class Velocity(NamedTuple):
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+
+
+class Heading(NamedTuple):
+    heading_deg: float
+
+
+class Named(NamedTuple):
+    name: str
+
+
+class Health(NamedTuple):
+    is_global_position_ok: bool = True
+    is_local_position_ok: bool = True
+    is_home_position_ok: bool = True
+    is_armable: bool = True
+
+
+class Battery(NamedTuple):
+    remaining_percent: float
+
+
+class GpsInfo(NamedTuple):
+    fix_type: Named
+    num_satellites: int
+
+
+class StatusTextItem(NamedTuple):
+    type: int
+    text: str
 
 
 class VehicleCache:

@@ -10,7 +10,7 @@ reported estimate and link faults -- but without sockets or threads:
   and the emulator's, and jumps to the next scheduled callback whenever nothing is ready, so a minute of flight
   takes as long as its computation;
 - the emulator's UDP endpoints (``SwarmEngine.open``) and the station's
-  :class:`~groundstation.sim.lockstep_link.LockstepLink` (FleetLink's methods and MAVSDK's wire behaviour) meet on
+  :class:`~groundstation.sim.lockstep_link.LockstepLink` (the FleetLink protocol over MAVSDK's wire behaviour) meet on
   the loop's in-memory network, so every command, ACK, STATUSTEXT, parameter and setpoint is a real MAVLink frame
   and the emulator's own packet loss / latency faults apply (seeded by the emulator's RNG);
 - the physics advance with ``SwarmEngine.tick`` at a fixed step (``physics_hz``, 50 Hz) in a virtual-time

@@ -37,7 +37,17 @@ from pymavlink.dialects.v20 import common as mavlink
 from groundstation.core.frames import GeodeticOrigin
 from groundstation.errors import LinkError
 from groundstation.link.base import LinkBase, LinkVehicle, WireError
-from groundstation.link.telemetry import status_level
+from groundstation.link.telemetry import (
+    Battery,
+    GpsInfo,
+    Heading,
+    Health,
+    Named,
+    Position,
+    StatusTextItem,
+    Velocity,
+    status_level,
+)
 from groundstation.link.types import ActionFailed, Failure, VehicleLinkSpec
 from groundstation.state import Event
 
@@ -201,49 +211,6 @@ class NedConverter:
         x, y, z = x - ox, y - oy, z - oz
         (a, b, c), (d, e, _), (g, h, i) = self._rows
         return a * x + b * y + c * z, d * x + e * y, g * x + h * y + i * z
-
-
-# -- MAVSDK-shaped items for VehicleCache's store_* methods ------------------------------------------------
-
-class _Position(NamedTuple):
-    latitude_deg: float
-    longitude_deg: float
-    absolute_altitude_m: float
-
-
-class _Velocity(NamedTuple):
-    north_m_s: float
-    east_m_s: float
-    down_m_s: float
-
-
-class _Heading(NamedTuple):
-    heading_deg: float
-
-
-class _Named(NamedTuple):
-    name: str
-
-
-class _Health(NamedTuple):
-    is_global_position_ok: bool
-    is_local_position_ok: bool
-    is_home_position_ok: bool
-    is_armable: bool
-
-
-class _Battery(NamedTuple):
-    remaining_percent: float
-
-
-class _GpsInfo(NamedTuple):
-    fix_type: _Named
-    num_satellites: int
-
-
-class _StatusText(NamedTuple):
-    type: int
-    text: str
 
 
 @dataclass
@@ -557,7 +524,7 @@ class LockstepLink(LinkBase[_Vehicle]):
     # -- setpoint streaming ----------------------------------------------------------------------------------
 
     def _flush_setpoints(self, v: _Vehicle) -> None:
-        """Hand the newest pending setpoint over (FleetLink's sender task; MAVSDK's set_velocity_ned)."""
+        """Hand the newest pending setpoint over (the MAVSDK link's sender task; MAVSDK's set_velocity_ned)."""
         v.send_scheduled = False
         setpoint = v.pending_setpoint
         if setpoint is None or not v.discovered:
@@ -616,11 +583,11 @@ class LockstepLink(LinkBase[_Vehicle]):
                 if not v.discovered:
                     continue
                 lat, lon, alt = f[1] * 1e-7, f[2] * 1e-7, f[3] * 1e-3
-                cache.store_position(_Position(lat, lon, alt))
+                cache.store_position(Position(lat, lon, alt))
                 if self._to_ned is not None:  # converted now (same maths as the cache's pymap3d, cheaper)
                     cache.set_position_ned(self._to_ned(lat, lon, alt))
-                cache.store_velocity(_Velocity(f[5] * 1e-2, f[6] * 1e-2, f[7] * 1e-2))
-                cache.store_heading(_Heading(math.nan if f[8] == 0xFFFF else f[8] * 1e-2))
+                cache.store_velocity(Velocity(f[5] * 1e-2, f[6] * 1e-2, f[7] * 1e-2))
+                cache.store_heading(Heading(math.nan if f[8] == 0xFFFF else f[8] * 1e-2))
                 changed = True
             elif msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
                 if compid == 1:
@@ -637,7 +604,7 @@ class LockstepLink(LinkBase[_Vehicle]):
             elif msg_id == M.MAVLINK_MSG_ID_STATUSTEXT:
                 severity = 7 - int(f[0])
                 text = f[1].split(b"\x00", 1)[0].decode(errors="replace")
-                cache.store_status_text(_StatusText(severity, text))
+                cache.store_status_text(StatusTextItem(severity, text))
                 self._emit("statustext", text, v.spec.system_id, status_level(severity))
                 changed = True
             elif msg_id == M.MAVLINK_MSG_ID_PARAM_VALUE:
@@ -647,7 +614,7 @@ class LockstepLink(LinkBase[_Vehicle]):
                     echo.set_result(float(_field(msg_id, f, "param_value")))
             elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
                 landed = int(_field(msg_id, f, "landed_state"))
-                cache.store_landed_state(_Named(_LANDED.get(landed, "UNKNOWN")))
+                cache.store_landed_state(Named(_LANDED.get(landed, "UNKNOWN")))
                 if landed in _IN_AIR:
                     cache.store_in_air(_IN_AIR[landed])
                 changed = True
@@ -655,15 +622,15 @@ class LockstepLink(LinkBase[_Vehicle]):
                 v.sensors = (f[0], f[2])
             elif msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
                 remaining = int(_field(msg_id, f, "battery_remaining"))
-                cache.store_battery(_Battery(math.nan if remaining < 0 else float(remaining)))
+                cache.store_battery(Battery(math.nan if remaining < 0 else float(remaining)))
                 changed = True
             elif msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
                 fix = int(_field(msg_id, f, "fix_type"))
-                cache.store_gps_info(_GpsInfo(_Named(_FIX.get(fix, "NO_GPS")),
+                cache.store_gps_info(GpsInfo(Named(_FIX.get(fix, "NO_GPS")),
                                               int(_field(msg_id, f, "satellites_visible"))))  # fmt: skip
                 changed = True
             elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-                cache.store_home(_Position(f[0] * 1e-7, f[1] * 1e-7, f[2] * 1e-3))
+                cache.store_home(Position(f[0] * 1e-7, f[1] * 1e-7, f[2] * 1e-3))
                 changed = True
         if changed:
             cache.changed.set()
@@ -693,10 +660,10 @@ class LockstepLink(LinkBase[_Vehicle]):
         if base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
             mode = _FLIGHT_MODES.get((main, sub if main == 4 else 0), "UNKNOWN")
-        cache.store_flight_mode(_Named(mode))
+        cache.store_flight_mode(Named(mode))
         present, health = v.sensors if v.sensors is not None else (0, 0)
         gps = bool(present & health & SENSOR_GPS)
-        cache.store_health(_Health(gps, gps, cache.home is not None, bool(health & SENSOR_PREARM)))
+        cache.store_health(Health(gps, gps, cache.home is not None, bool(health & SENSOR_PREARM)))
         if v.streaming and mode != "OFFBOARD" and now - v.stream_since_s > OFFBOARD_AUTO_STOP_S:
             self._stop_stream(v)  # MAVSDK's offboard plugin gives up on its own (§3.5)
 

@@ -1,0 +1,22 @@
+"""Test tiers by directory: a directory's conftest marks its tests (``pytest -m fast`` runs the fast tier)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection
+from pathlib import Path
+
+import pytest
+
+
+def marking(conftest: str, marker: str, files: Collection[str] = ()) -> Callable[[list[pytest.Item]], None]:
+    """A ``pytest_collection_modifyitems`` hook giving ``marker`` to the tests of ``conftest``'s directory (and
+    below), or only to those in ``files`` (names in that directory) when given."""
+    here = Path(conftest).resolve().parent
+
+    def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+        for item in items:
+            path = item.path.resolve()
+            if path.is_relative_to(here) and (not files or (path.parent == here and path.name in files)):
+                item.add_marker(marker)
+
+    return pytest_collection_modifyitems
