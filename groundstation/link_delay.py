@@ -20,7 +20,7 @@ import math
 from collections.abc import Awaitable, Callable, Iterable, Mapping
 
 from groundstation.errors import CommandRefused
-from groundstation.link.fleet import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 
 # Between the answer to one probe of a vehicle and its next probe: at least this, and at least the last round trip
 # + RESEND_S, so that the answer to a resend of the last probe (sent while its first answer was on the way) comes
