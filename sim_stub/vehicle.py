@@ -27,6 +27,7 @@ from sim_stub.kinematics import DEFAULT_RESPONSE
 HOLD_GAIN_PER_S = 1.0  # position-holding modes
 TAKEOFF_GAIN_PER_S = 2.0  # height error -> climb rate near the takeoff altitude (capped by MPC_TKO_SPEED)
 ARRIVED_M = 0.15
+LAND_BRAKE_DELAY_S = 0.6  # PX4's land point: braking distance's delay term (accel_delay_max / jerk = 0.6)
 LAND_FAST_ABOVE_M = 10.0  # PX4 descends at MPC_Z_VEL_MAX_DN above this height, MPC_LAND_SPEED below
 SEV_INFO, SEV_WARNING, SEV_CRITICAL = 6, 4, 2
 # PX4 keeps correcting its home altitude after take-off (tests/data/px4_sitl/homealt.csv, events.csv HOME rows):
@@ -224,6 +225,19 @@ class Vehicle:
         if mode in ("AUTO.LOITER", "POSCTL", "ALTCTL", "AUTO.LAND"):
             self.target_local_m = self.pos_local_m.copy()
             self.cruise_mps = None
+        if mode == "AUTO.LAND":
+            self.target_local_m[:2] += self._braking_ne_m()
+
+    def _braking_ne_m(self) -> np.ndarray:
+        """(2,) PX4's land point offset (``Navigator::preproject_stop_point``, called by ``Land::on_activation``):
+        the braking distance ``v (v / (2 MPC_ACC_HOR) + 0.6 s)`` (TrajMath's computeBrakingDistanceFromVelocity
+        with a delay acceleration of 0.6 x the jerk, so 0.6 s whatever MPC_JERK_AUTO is) along the estimated
+        horizontal velocity: a vehicle landing in motion does not turn back to where the command found it."""
+        vel = np.nan_to_num(np.asarray(self.vel_ned_mps, dtype=float)[:2])
+        speed = float(np.linalg.norm(vel))
+        if speed < 1e-6:
+            return np.zeros(2)
+        return vel * (speed / (2.0 * float(self.params["MPC_ACC_HOR"])) + LAND_BRAKE_DELAY_S)
 
     def _failsafe(self, reason: str, mode: str, now_s: float, severity: int = SEV_CRITICAL) -> None:
         self.statustext(severity, reason)

@@ -106,3 +106,18 @@ def test_auto_modes_shape_their_setpoints_offboard_does_not_and_px4_vehicles_use
     assert command(v, sent, 0.3, 176, 129, 6, 0) == M.MAV_RESULT_ACCEPTED
     out = v.control(0.4)
     assert v.mode == "OFFBOARD" and not out.shaped and out.vel_ned_mps[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("speed_mps", [0.0, 0.5, 2.0])
+def test_land_in_motion_lands_at_px4s_preprojected_stop_point(vehicle, speed_mps):
+    """PX4's Land::on_activation moves the land point by the braking distance along the estimated velocity
+    (Navigator::preproject_stop_point): v (v / (2 MPC_ACC_HOR) + 0.6 s) ahead, so no turning back."""
+    v, sent = vehicle
+    assert command(v, sent, 0.1, 400, 1) == M.MAV_RESULT_ACCEPTED
+    v.observe(np.array([0.0, 0.0, -5.0]), np.array([0.0, speed_mps, 0.0]), 0.0, False, Report())  # flying east
+    assert command(v, sent, 0.2, M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
+    ahead_m = speed_mps * (speed_mps / (2 * 3.0) + 0.6)
+    assert v.mode == "AUTO.LAND" and v.target_local_m[:2] == pytest.approx([0.0, ahead_m])
+    out = v.control(0.3)
+    assert out.vel_ned_mps[1] == pytest.approx(0.95 * ahead_m if v.response == "px4" else ahead_m)
+    assert out.vel_ned_mps[2] == pytest.approx(0.7)  # MPC_LAND_SPEED
