@@ -18,12 +18,14 @@ Per trial (all drawn from ``--seed`` and the trial number, so every trial is rep
 
 Missions are built as ``Mission`` objects (schema validation + the loader's ``check_mission``), never as YAML.
 Prints: success rate, separation breaches (truth under ``limits.min_separation_m``) and obstacle collisions (truth
-inside a collision radius), p50/p1 of each trial's minimum separation, the per-trial p95 of the settled formation
+inside a collision radius), p50/p1 of each trial's minimum separation (and of the minimum while landing: a vehicle
+of the pair in PX4's AUTO.LAND), the per-trial p95 of the settled formation
 error (truth vs slots while the station reports the formation settled: mission running, settled after its last
 change, no vehicle near an obstacle, no command changed by the safety filter) moving at 2 m/s and hovering (with
 what the station believed in the hovering samples: the gap is PX4's position-estimate error), time per trial.
 
-    python bench/monte_carlo.py [--trials N] [--seed S] [--json] [--workers W] [--loss PCT] [--response px4|fast]
+    python bench/monte_carlo.py [--trials N | --only K,K,...] [--seed S] [--json] [--workers W] [--loss PCT]
+                                [--response px4|fast]
 """
 
 from __future__ import annotations
@@ -260,6 +262,7 @@ def run_trial(trial: int, seed: int, loss_pct: float, response: str,
         "trial": trial, "ok": result.ok, "state": result.mission.state, "reason": result.mission.reason,
         "failed_in": None if result.ok else _step_name(mission, result.mission.steps_done),
         "min_separation_m": result.min_separation_m, "limit_separation_m": mission.limits.min_separation_m,
+        "min_landing_separation_m": result.min_landing_separation_m,
         "obstacle_clearance_m": result.min_obstacle_clearance_m,
         "settled_moving_p95_m": result.settled_moving_p95_m, "settled_hover_p95_m": result.settled_hover_p95_m,
         "believed_hover_p95_m": result.believed_hover_p95_m,
@@ -298,6 +301,9 @@ def aggregate(trials: list[dict[str, Any]], wall_s: float, workers: int) -> dict
         "obstacle_collisions": sum(t["obstacle_clearance_m"] < 0.0 for t in trials),
         "min_separation_p50_m": _pct(seps, 50), "min_separation_p1_m": _pct(seps, 1),
         "min_separation_min_m": min(seps) if seps else None,
+        "landing_separation_breaches": sum(t["min_landing_separation_m"] < t["limit_separation_m"] for t in trials),
+        "min_landing_separation_p1_m": _pct([t["min_landing_separation_m"] for t in trials], 1),
+        "min_landing_separation_min_m": min((t["min_landing_separation_m"] for t in trials), default=None),
         "settled_moving_p95_m_median": _pct([t["settled_moving_p95_m"] for t in trials], 50),
         "settled_moving_p95_m_worst": worst("settled_moving_p95_m"),
         "settled_hover_p95_m_median": _pct([t["settled_hover_p95_m"] for t in trials], 50),
@@ -311,12 +317,13 @@ def aggregate(trials: list[dict[str, Any]], wall_s: float, workers: int) -> dict
     }  # fmt: skip
 
 
-def run(trials: int, seed: int, *, loss_pct: float = 10.0, workers: int = 1, response: str = "px4",
+def run(trials: int | list[int], seed: int, *, loss_pct: float = 10.0, workers: int = 1, response: str = "px4",
         changes: int = CHANGES) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
-    """Run ``trials`` trials (over ``workers`` processes); (figures, per-trial rows)."""
+    """Run trials 0..``trials``-1 (or the trial numbers listed) over ``workers`` processes; (figures, rows)."""
     began = time.perf_counter()
     table = lag_table(response)
-    args = [(k, seed, loss_pct, response, table, changes) for k in range(trials)]
+    numbers = range(trials) if isinstance(trials, int) else trials
+    args = [(k, seed, loss_pct, response, table, changes) for k in numbers]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             rows = list(pool.map(run_trial, *zip(*args, strict=True)))
@@ -332,9 +339,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--loss", type=float, default=10.0, help="packet loss on every link, both ways, %%")
     parser.add_argument("--response", choices=("px4", "fast"), default="px4")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--only", type=lambda text: [int(k) for k in text.split(",")], metavar="K,K,...",
+                        help="run these trial numbers (of --seed) instead of 0..trials-1")
     parser.add_argument("--json", action="store_true", help="print one JSON object (figures and trials)")
     args = parser.parse_args(argv)
-    figures, rows = run(args.trials, args.seed, loss_pct=args.loss, workers=args.workers, response=args.response)
+    figures, rows = run(args.only or args.trials, args.seed, loss_pct=args.loss, workers=args.workers,
+                        response=args.response)  # fmt: skip
     if args.json:
         print(json.dumps({"figures": figures, "trials": rows}))
         return
@@ -349,6 +359,9 @@ def main(argv: list[str] | None = None) -> None:
           f"collisions {f['obstacle_collisions']} (truth inside a collision radius)")
     print(f"  min separation per trial: p50 {m(f['min_separation_p50_m'])}, p1 {m(f['min_separation_p1_m'])}, "
           f"worst {m(f['min_separation_min_m'])}")
+    print(f"  min separation while landing (a vehicle of the pair in AUTO.LAND): breaches "
+          f"{f['landing_separation_breaches']}, p1 {m(f['min_landing_separation_p1_m'])}, "
+          f"worst {m(f['min_landing_separation_min_m'])}")
     print(f"  settled formation error p95 (truth, per trial): moving at 2 m/s median "
           f"{m(f['settled_moving_p95_m_median'])}, worst {m(f['settled_moving_p95_m_worst'])}; hovering median "
           f"{m(f['settled_hover_p95_m_median'])} (as the station believed it: {m(f['believed_hover_p95_m_median'])})")

@@ -12,11 +12,13 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
   everyone holds).
-- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped or
-  lost vehicle counts at its last known position), or predicted to come closer by the safety filter even on its
-  braking plan (``core.safety``: the predicted closest approach, braking distance included, when the filter found
-  no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a leader, all)
-  before the breach.
+- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped,
+  landing or lost vehicle counts at its last known position), or predicted to come closer by the safety filter
+  even on its braking plan (``core.safety``: the predicted closest approach, braking distance included, when the
+  filter found no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a
+  leader, all) before the breach. A pair of which neither is in the formation (both landing, holding or
+  returning under PX4's own control, also after the formation ended) is reported, once: the station steers
+  neither, and a hold would only stop their descent in place.
 - battery under ``limits.low_battery_pct`` in the air: that vehicle lands (a leader: the others hold).
 - no hold overrides a vehicle's own safety action (landing or returning): see :meth:`FailsafeMonitor.own_action`.
 """
@@ -290,12 +292,11 @@ class FailsafeMonitor:
         dist = pairwise_distances(pos_ned_m[flying, :2])
         iu = np.triu_indices(len(flying), 1)
         self.min_separation_now_m = float(dist[iu].min())
-        if not formation_active:
-            return
-        seen = self.min_separation_seen_m
-        self.min_separation_seen_m = (
-            self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
-        )
+        if formation_active:
+            seen = self.min_separation_seen_m
+            self.min_separation_seen_m = (
+                self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
+            )
         close = dist[iu] < self._limits.min_separation_m
         for a, b in zip(iu[0][close], iu[1][close], strict=True):
             yield from self._pair_stop(self._ids[flying[a]], self._ids[flying[b]], f"{dist[a, b]:.2f} m apart",

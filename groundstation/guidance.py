@@ -242,10 +242,12 @@ class Guidance:
         return self._safety[1]
 
     def _filtered(self, cmd_ne: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray,
-                  active: np.ndarray, age_s: np.ndarray | None) -> tuple[np.ndarray, SafetyResult | None]:  # fmt: skip
+                  active: np.ndarray, age_s: np.ndarray | None,
+                  landing: np.ndarray | None) -> tuple[np.ndarray, SafetyResult | None]:  # fmt: skip
         """The safety filter over the active vehicles; every other vehicle in the air (held, dropped, landing,
-        lost: its last position, carried by its velocity, with an uncertainty growing with its age) is a body
-        they avoid."""
+        lost: its last position, carried by its velocity, with an uncertainty growing with its age, plus
+        ``limits.land_drift_m`` for one in PX4's AUTO.LAND, which may carry it that far from its land point) is a
+        body they avoid."""
         if not active.any():
             return cmd_ne, None
         airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
@@ -256,8 +258,9 @@ class Guidance:
         stopped_s = (OTHER_STOPPED_AFTER_S + OTHER_STOP_MARGIN_S
                      + np.linalg.norm(np.nan_to_num(vel_ne), axis=1) / self.vehicle_model.max_accel_mps2)  # fmt: skip
         moving = np.where((age > OTHER_STOPPED_AFTER_S)[:, None], 0.0, vel_ne)  # then held: its radius grows
+        drift_m = 0.0 if landing is None else np.where(landing[airborne], self.mission.limits.land_drift_m, 0.0)
         others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, moving,
-                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s))  # fmt: skip
+                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s) + drift_m)  # fmt: skip
         result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
                                              others if airborne.any() else None)  # fmt: skip
         out = cmd_ne.copy()
@@ -275,10 +278,12 @@ class Guidance:
         *,
         advance: bool,
         age_s: np.ndarray | None = None,
+        landing: np.ndarray | None = None,
     ) -> GuidanceOutput:
         """Commands for every vehicle. ``pos_ned_m``/``vel_ned_mps`` (N, 3) with NaN rows where unknown;
         ``active`` (N,) bool: vehicles flying in the formation (the others are represented by their slots in
-        the formation law, and are bodies to avoid for the safety filter); ``age_s`` (N,) telemetry ages."""
+        the formation law, and are bodies to avoid for the safety filter); ``age_s`` (N,) telemetry ages;
+        ``landing`` (N,) bool: in PX4's AUTO.LAND (a wider body, see :meth:`_filtered`)."""
         if advance or not self.in_mission:
             self.time_s += dt_s
         s = self._sample = self._reference.at(self.time_s)
@@ -295,7 +300,7 @@ class Guidance:
         cmd_ne = np.where(known_col, cmd_ne, 0.0)
         self._vel_cmd_ne = cmd_ne
         rows = active & known
-        cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s)
+        cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s, landing)
         down_m = pos_ned_m[:, 2]
         alt_err_m = self.altitude_base_down_m - self.mission.altitude_m - down_m
         vel = np.empty((len(down_m), 3))

@@ -17,9 +17,14 @@ __all__ = [
     "breach_within",
     "clamp_speed",
     "inside_geofence",
+    "landing_waves",
     "min_separation",
     "pairwise_distances",
+    "px4_land_point_ne",
 ]
+
+PX4_MPC_ACC_HOR_MPS2 = 3.0  # PX4's default auto-mode horizontal acceleration (its land point's braking distance)
+PX4_BRAKE_DELAY_S = 0.6  # the delay term of PX4's braking distance (TrajMath: accel_delay_max / jerk = 0.6 s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,3 +100,31 @@ def min_separation(pos_m: np.ndarray) -> float:
         return float("inf")
     d = pairwise_distances(pos_m)
     return float(d[np.triu_indices(pos_m.shape[0], 1)].min())
+
+
+def px4_land_point_ne(pos_ned_m: np.ndarray | None, vel_ned_mps: np.ndarray | None) -> np.ndarray:
+    """(2,) where PX4's AUTO.LAND will hold a vehicle (north/east in the frame of ``pos_ned_m``, metres): its
+    position moved on along its velocity by the braking distance ``v (v / (2 MPC_ACC_HOR) + 0.6 s)``
+    (``Land::on_activation`` -> ``Navigator::preproject_stop_point``, PX4's default MPC_ACC_HOR). NaN when the
+    position is unknown; no velocity: the position itself."""
+    if pos_ned_m is None:
+        return np.full(2, np.nan)
+    vel = np.zeros(2) if vel_ned_mps is None else np.nan_to_num(np.asarray(vel_ned_mps, dtype=float)[:2])
+    speed = float(np.hypot(vel[0], vel[1]))
+    return np.asarray(pos_ned_m, dtype=float)[:2] + vel * (speed / (2.0 * PX4_MPC_ACC_HOR_MPS2) + PX4_BRAKE_DELAY_S)
+
+
+def landing_waves(pos_ne_m: np.ndarray, clearance_m: float) -> list[list[int]]:
+    """Rows of ``pos_ne_m`` (n, 2) in landing waves: within a wave every two vehicles are at least
+    ``clearance_m`` apart; a wave lands once the one before is on the ground, so two closer vehicles never
+    descend together. Greedy in row order (each vehicle joins the first wave it is clear of); one wave when all
+    are clear."""
+    dist = pairwise_distances(np.asarray(pos_ne_m, dtype=float))
+    waves: list[list[int]] = []
+    for k in range(dist.shape[0]):
+        wave = next((w for w in waves if all(dist[k, j] >= clearance_m for j in w)), None)
+        if wave is None:
+            waves.append([k])
+        else:
+            wave.append(k)
+    return waves

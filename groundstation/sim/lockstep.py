@@ -78,6 +78,7 @@ class LockstepResult:
     mission: MissionResult
     seed: int
     min_separation_m: float  # closest two flying vehicles, truth at TRUTH_HZ (inf: never two flying)
+    min_landing_separation_m: float  # the same while at least one of the two is in AUTO.LAND (inf: never)
     min_obstacle_clearance_m: float  # closest flying vehicle to a collision radius (negative = inside; inf: none)
     max_formation_error_m: float | None  # largest truth-to-slot distance while flying in formation
     settled_formation_error_m: float | None  # the same, only while the station reports the formation settled
@@ -403,6 +404,9 @@ class Lockstep:
         gaps = np.linalg.norm(ne[:, iu[0]] - ne[:, iu[1]], axis=-1)  # (T, pairs)
         both = flying[:, iu[0]] & flying[:, iu[1]]
         min_sep = float(gaps[both].min()) if both.any() else math.inf
+        landing = np.array([[v.mode == "AUTO.LAND" for v in row] for row in self._truth], dtype=bool).reshape(len(t), n)
+        while_landing = both & (landing[:, iu[0]] | landing[:, iu[1]])
+        min_landing_sep = float(gaps[while_landing].min()) if while_landing.any() else math.inf
         clearance = math.inf
         for o in self.station.guidance.obstacles:
             d = np.linalg.norm(ne - (o.north_m, o.east_m), axis=-1) - o.collision_radius_m
@@ -411,7 +415,8 @@ class Lockstep:
         errors, settled, by_step, moving, hover, believed = self._formation_errors(ne)
         end = self.engine.truth(self._loop.time())
         return LockstepResult(
-            mission=mission, seed=self.seed, min_separation_m=min_sep, min_obstacle_clearance_m=clearance,
+            mission=mission, seed=self.seed, min_separation_m=min_sep, min_landing_separation_m=min_landing_sep,
+            min_obstacle_clearance_m=clearance,
             max_formation_error_m=max(errors) if errors else None,
             settled_formation_error_m=max(settled) if settled else None,
             settled_formation_p95_m=float(np.percentile(settled, 95)) if settled else None,

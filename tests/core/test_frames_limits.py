@@ -13,6 +13,7 @@ from groundstation.core import (
     ned_to_geodetic,
     pairwise_distances,
 )
+from groundstation.core.limits import landing_waves, px4_land_point_ne
 from groundstation.errors import FormationError
 
 ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL default home
@@ -71,3 +72,26 @@ def test_pairwise_distances_and_min_separation():
     assert np.allclose(pairwise_distances(pos), [[0, 5, 10], [5, 0, np.hypot(3, 6)], [10, np.hypot(3, 6), 0]])
     assert min_separation(pos) == pytest.approx(5.0)
     assert min_separation(pos[:1]) == float("inf")
+
+
+def test_landing_waves_keep_every_pair_of_a_wave_the_clearance_apart():
+    line = np.array([[0, 0.0], [0, 4], [0, 8], [0, 12]])  # neighbours 4 m apart
+    assert landing_waves(line, 3.0) == [[0, 1, 2, 3]]  # all clear: one wave
+    assert landing_waves(line, 5.0) == [[0, 2], [1, 3]]  # alternate vehicles
+    assert landing_waves(line, 8.5) == [[0, 3], [1], [2]]
+    square = np.array([[0, 0.0], [0, 4], [4, 0], [4, 4]])
+    for clearance in (3.0, 4.0, 5.0, 6.0):
+        waves = landing_waves(square, clearance)
+        assert sorted(k for w in waves for k in w) == [0, 1, 2, 3]
+        for wave in waves:
+            d = pairwise_distances(square[wave])
+            assert (d[np.triu_indices(len(wave), 1)] >= clearance).all()
+    unknown = np.array([[0, 0.0], [np.nan, np.nan], [0, 20]])
+    assert landing_waves(unknown, 5.0) == [[0, 2], [1]]  # an unknown position lands on its own
+
+
+def test_px4s_land_point_is_the_position_moved_on_by_its_braking_distance():
+    assert np.allclose(px4_land_point_ne(np.array([1.0, 2.0, -5.0]), np.zeros(3)), [1.0, 2.0])
+    ahead = px4_land_point_ne(np.array([0.0, 0.0, -5.0]), np.array([0.0, -2.0, 0.0]))  # 2 m/s west
+    assert np.allclose(ahead, [0.0, -2.0 * (2.0 / 6.0 + 0.6)])  # v (v / (2 MPC_ACC_HOR) + 0.6 s)
+    assert np.isnan(px4_land_point_ne(None, None)).all()

@@ -153,3 +153,14 @@ def test_no_hold_overrides_a_vehicle_landing_or_returning_on_its_own(monitor) ->
     assert monitor.own_action(1, telemetry[1])  # ... and that hold leaves vehicle 1 landing
     assert monitor.own_action(2, tel(2, at_s=9.95, mode="RETURN_TO_LAUNCH"))
     assert not monitor.own_action(2, telemetry[2])
+
+
+def test_two_vehicles_too_close_out_of_the_formation_are_reported_once(monitor) -> None:
+    """Landing under PX4's AUTO.LAND (no formation flying): the station steers neither, it reports the pair."""
+    close = SQUARE.copy()
+    close[3] = [-5.0, 1.2, -3.0]  # follower 4, 1.2 m from vehicle 3
+    telemetry = {i: tel(i, at_s=9.95, mode="LAND") for i in IDS}
+    (note,) = monitor.update(10.0, telemetry, close, set(), False)
+    assert note.kind == "note" and note.level == "error" and "vehicles 3 and 4 1.20 m apart" in note.text
+    assert monitor.update(10.05, telemetry, close, set(), False) == []  # once per pair
+    assert monitor.min_separation_seen_m is None  # the flight's figure counts the formation only
