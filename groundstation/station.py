@@ -840,16 +840,18 @@ class Station:
         neighbours 2.9 m apart came 0.98 m apart (trial 232). So a formation lands from its slots (settled, as
         before a goto), and only vehicles whose predicted land points are ``limits.min_separation_m +
         limits.estimate_margin_m + 2 limits.land_drift_m`` apart descend together: closer ones land in waves
-        (``core.limits.landing_waves``), each once the one before is on the ground, while the others keep flying
-        the formation under the safety filter, which avoids the landing vehicles as moving bodies. Waves rather
+        (``core.limits.landing_waves``), each once the one before is on the ground and the formation has settled
+        again, while the others keep flying the formation under the safety filter, which avoids the landing
+        vehicles as moving bodies. Waves rather
         than spreading the formation first (a change the mission did not plan, needing room it may not have) or
         descending in offboard (PX4 still lands the last metre on its own): no airspace is needed, the filter
         keeps watching whoever waits, and only the pairs that need it cost time (one descent per extra wave)."""
-        if not rtl and self._formation_active:
+        while not rtl and self._formation_active:  # each wave from a settled formation
             await self._until_settled(lambda: self._runner.state, "landing anyway")
             waves = self._landing_waves()
-            for wave in waves[:-1]:
-                await self._land_wave(wave, timeout_s)
+            if len(waves) < 2:
+                break
+            await self._land_wave(waves[0], timeout_s)
         await self._leave_formation("rtl" if rtl else "land", None,
                                     self.link.return_to_launch if rtl else self.link.land)  # fmt: skip
         await self._each("landed", None, lambda sid: self.link.wait_until(

@@ -234,24 +234,25 @@ def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> No
 
 
 def test_neighbours_closer_than_the_landing_clearance_land_one_after_the_other(tmp_path: Path) -> None:
-    """PX4's AUTO.LAND is not under the safety filter: a square of 4 m sides (< min_separation_m + estimate_margin_m
-    + 2 land_drift_m = 5 m) lands in two waves, the second once the first is on the ground, the waiting vehicles
-    flying the formation meanwhile; by truth no pair comes under the minimum separation while landing."""
+    """PX4's AUTO.LAND is not under the safety filter: a square of 4.8 m sides (< min_separation_m +
+    estimate_margin_m + 2 land_drift_m = 5.5 m, diagonals 6.8 m) lands a diagonal first; the others fly the
+    formation meanwhile and land once it is on the ground (in one more wave or two, by their land points then); by
+    truth no pair comes under the minimum separation while landing."""
     text = (MISSIONS / "demo.yaml").read_text()
     text = text[:text.index("steps:")] + ("steps:\n  - takeoff\n  - formation: {shape: square, "
-                                          "spacing_m: 4}\n  - hold: 2\n  - land\n")  # fmt: skip
+                                          "spacing_m: 4.8}\n  - hold: 2\n  - land\n")  # fmt: skip
     path = tmp_path / "square.yaml"
     path.write_text(text)
     square = load_mission(path)
     result = run_lockstep(square, seed=3, response="px4")
     assert result.ok and result.landed_disarmed, result.mission
     texts = [e.text for e in result.events]
-    (plan,) = [t for t in texts if t.startswith("landing in")]
-    assert plan.startswith("landing in 2 waves") and "closer than 5 m" in plan
-    first = next(t for t in texts if t.startswith("land: vehicles"))
-    wave = first.removeprefix("land: vehicles ").removesuffix(" ok")
-    assert len(wave.split(", ")) == 2  # a diagonal of the square (5.7 m)
-    order = [texts.index(first), texts.index(f"landed: vehicles {wave} ok"), texts.index("land: all vehicles ok")]
-    assert order == sorted(order)
+    plan = next(t for t in texts if t.startswith("landing in"))
+    assert plan.startswith("landing in 2 waves") and "closer than 5.5 m" in plan, plan
+    lands = [k for k, t in enumerate(texts) if t.startswith("land: ")]
+    wave = texts[lands[0]].removeprefix("land: vehicles ").removesuffix(" ok")
+    assert wave in ("1, 4", "2, 3")  # a diagonal (the start layout is the square: 1-4 and 2-3 are its diagonals)
+    assert lands[0] < texts.index(f"landed: vehicles {wave} ok") < lands[1]
+    assert texts[lands[-1]] == "land: all vehicles ok"
     assert square.limits.min_separation_m <= result.min_landing_separation_m < math.inf
     assert result.min_separation_m >= square.limits.min_separation_m
