@@ -8,6 +8,7 @@ import contextlib
 import importlib.util
 import itertools
 import json
+import math
 import subprocess
 import sys
 import threading
@@ -308,3 +309,28 @@ def test_a_follower_held_in_the_middle_of_a_9_vehicle_square_is_avoided(seed: in
     held = result.final_truth[6]
     assert held.mode == HOLD and not held.landed, held  # it never heard the land: still hovering, named
     assert all(t.landed for k, t in enumerate(result.final_truth) if k != 6), result.final_truth
+
+
+def test_neighbours_closer_than_the_landing_clearance_land_one_after_the_other(tmp_path: Path) -> None:
+    """PX4's AUTO.LAND is not under the safety filter: a square of 4.8 m sides (< min_separation_m +
+    estimate_margin_m + 2 land_drift_m = 5.5 m, diagonals 6.8 m) lands a diagonal first; the others fly the
+    formation meanwhile and land once it is on the ground (in one more wave or two, by their land points then); by
+    truth no pair comes under the minimum separation while landing."""
+    text = (MISSIONS / "demo.yaml").read_text()
+    text = text[:text.index("steps:")] + ("steps:\n  - takeoff\n  - formation: {shape: square, "
+                                          "spacing_m: 4.8}\n  - hold: 2\n  - land\n")  # fmt: skip
+    path = tmp_path / "square.yaml"
+    path.write_text(text)
+    square = load_mission(path)
+    result = run_lockstep(square, seed=3, response="px4")
+    assert result.ok and result.landed_disarmed, result.mission
+    texts = [e.text for e in result.events]
+    plan = next(t for t in texts if t.startswith("landing in"))
+    assert plan.startswith("landing in 2 waves") and "closer than 5.5 m" in plan, plan
+    lands = [k for k, t in enumerate(texts) if t.startswith("land: ")]
+    wave = texts[lands[0]].removeprefix("land: vehicles ").removesuffix(" ok")
+    assert wave in ("1, 4", "2, 3")  # a diagonal (the start layout is the square: 1-4 and 2-3 are its diagonals)
+    assert lands[0] < texts.index(f"landed: vehicles {wave} ok") < lands[1]
+    assert texts[lands[-1]] == "land: all vehicles ok"
+    assert square.limits.min_separation_m <= result.min_landing_separation_m < math.inf
+    assert result.min_separation_m >= square.limits.min_separation_m
