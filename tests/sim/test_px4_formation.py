@@ -21,7 +21,7 @@ DEMO = load_mission(ROOT / "missions" / "demo.yaml")
 TRUTH_P95_M = 1.5
 # The station's own figure, as the real-time test (tests/flight/test_demo.py). It was 0.7 m, a bound the seeds
 # passed, not the law: the second of two demos in a row gave 0.56-0.85 m over seeds 13-18 before the landing waves
-# (3 of 6 above 0.7 m) and 0.59-0.85 m with them (/tmp measurements noted in issue 8's closing note).
+# (3 of 6 above 0.7 m) and 0.59-0.85 m with them (this test's run, per seed).
 BELIEVED_HOVER_P95_M = 0.9
 
 
