@@ -19,6 +19,7 @@ import time
 
 from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission
 from sim_stub import SwarmConfig, SwarmProcess, free_port_blocks
@@ -53,7 +54,7 @@ async def measure(n: int, rate_hz: float, window_s: float) -> dict[str, float]:
                          profile="px4" if n <= 16 else "light")  # fmt: skip
     with SwarmProcess(config) as swarm:
         mission = with_gcs_ports(mission, gcs)
-        async with Station(flight_plan(mission)) as station:
+        async with Station(flight_plan(mission), link_factory=MavsdkFleetLink) as station:
             await station.connect(timeout_s=60.0)
             await station.run_mission()
             deadline = time.monotonic() + 120.0

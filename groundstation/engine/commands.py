@@ -18,6 +18,9 @@ from groundstation.engine.state import RUNNING, LinkStatus
 if TYPE_CHECKING:  # the TUI's process imports this module: no link (and no MAVSDK) loaded for it
     from groundstation.link.telemetry import VehicleTelemetry
 
+AIRBORNE_HINT = ("already in air (the station does not adopt vehicles in flight: recover them with "
+                 "`groundstation land|hold|rtl MISSION`)")
+
 
 class Command(enum.StrEnum):
     CONNECT = "connect"
@@ -115,7 +118,7 @@ def availability(command: Command | str, system_id: int | None, s: Situation) ->
             return "all vehicles armed" if system_id is None else f"vehicle {system_id} armed"
         case Command.TAKEOFF:
             return (_first(ids, lambda i: not tel[i].armed, "not armed")
-                    or _first(ids, lambda i: tel[i].in_air, "already in air") or s.start_problem())  # fmt: skip
+                    or _first(ids, lambda i: tel[i].in_air, AIRBORNE_HINT) or s.start_problem())  # fmt: skip
         case Command.FORMATION_START:
             if s.formation_active:
                 return "already flying in formation"

@@ -12,12 +12,16 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
   everyone holds).
-- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped or
-  lost vehicle counts at its last known position), or predicted to come closer by the safety filter even on its
-  braking plan (``core.safety``: the predicted closest approach, braking distance included, when the filter found
-  no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a leader, all)
-  before the breach.
+- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped,
+  landing or lost vehicle counts at its last known position), or predicted to come closer by the safety filter
+  even on its braking plan (``core.safety``: the predicted closest approach, braking distance included, when the
+  filter found no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a
+  leader, all) before the breach. A pair of which neither is in the formation (both landing, holding or
+  returning under PX4's own control, also after the formation ended) is reported, once: the station steers
+  neither, and a hold would only stop their descent in place.
 - battery under ``limits.low_battery_pct`` in the air: that vehicle lands (a leader: the others hold).
+- a link whose delay, measured in flight (``groundstation.engine.link_delay``), exceeds what the safety prediction
+  allows: a follower is dropped and held (an obstacle to the others), a leader makes everyone hold.
 - no hold overrides a vehicle's own safety action (landing or returning): see :meth:`FailsafeMonitor.own_action`.
 """
 
@@ -32,7 +36,7 @@ import numpy as np
 
 from groundstation.core.limits import breach_within, pairwise_distances
 from groundstation.engine.state import LinkStatus
-from groundstation.link.fleet import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 from groundstation.mission.plan import FlightPlan
 
 FENCE_LOOKAHEAD_MARGIN_S = 0.5  # added to the time to brake from full speed
@@ -155,6 +159,24 @@ class FailsafeMonitor:
             return []
         return list(self._pair_stop(*pair, f"predicted {min_pair_m:.2f} m apart on their braking plan",
                                     streaming))  # fmt: skip
+
+    def slow_links(self, delays_s: Mapping[int, tuple[float, int]], allowed_s: float,
+                   streaming: AbstractSet[int]) -> list[FailsafeAction]:  # fmt: skip
+        """Vehicles in the formation whose measured one-way delay ((delay, probes) by system id) is over
+        ``allowed_s``: out of the formation (it only ever fires for a vehicle still in it)."""
+        actions = []
+        for sid, (delay, probes) in sorted(delays_s.items()):
+            if sid not in streaming or delay <= allowed_s:
+                continue
+            text = (f"vehicle {sid} link delay {delay:.2f} s one way (half the second fastest of its last {probes} timed "
+                    f"parameter reads), more than the {allowed_s:.2f} s the safety prediction allows")  # fmt: skip
+            if sid in self._leaders:
+                actions.append(FailsafeAction(FailsafeKind.HOLD_ALL, sid, f"{text}; leader, all vehicles hold",
+                                              level="error"))  # fmt: skip
+            else:
+                actions.append(FailsafeAction(FailsafeKind.DROP, sid, f"{text}; dropped from the formation and held, "
+                                                                      "the others go on", level="error"))  # fmt: skip
+        return actions
 
     def _pair_stop(self, i: int, j: int, why: str, streaming: AbstractSet[int]) -> Iterable[FailsafeAction]:
         """The members of the pair flying in the formation stop (a leader among them: all); a pair of which
@@ -296,12 +318,11 @@ class FailsafeMonitor:
         dist = pairwise_distances(pos_ned_m[flying, :2])
         iu = np.triu_indices(len(flying), 1)
         self.min_separation_now_m = float(dist[iu].min())
-        if not formation_active:
-            return
-        seen = self.min_separation_seen_m
-        self.min_separation_seen_m = (
-            self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
-        )
+        if formation_active:
+            seen = self.min_separation_seen_m
+            self.min_separation_seen_m = (
+                self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
+            )
         close = dist[iu] < self._limits.min_separation_m
         for a, b in zip(iu[0][close], iu[1][close], strict=True):
             yield from self._pair_stop(self._ids[flying[a]], self._ids[flying[b]], f"{dist[a, b]:.2f} m apart",

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.engine.state import LinkStatus, Obstacle, Role, StationSnapshot, VehicleSnapshot
-from groundstation.link.fleet import VehicleTelemetry
+from groundstation.link.types import VehicleTelemetry
 
 
 @dataclass(frozen=True)

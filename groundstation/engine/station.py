@@ -25,10 +25,12 @@ from typing import Any, Self
 
 import numpy as np
 
+from groundstation.core.limits import landing_waves, px4_land_point_ne
 from groundstation.engine.commands import Command, Situation, availability, link_lost
 from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
 from groundstation.engine.flightlog import FlightLogWriter
 from groundstation.engine.guidance import Guidance
+from groundstation.engine.link_delay import DRAIN_S, LinkDelayMonitor, probe_until
 from groundstation.engine.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.engine.response_monitor import ResponseMonitor
 from groundstation.engine.runner import LANDED_TIMEOUT_S, MissionRunner
@@ -36,7 +38,14 @@ from groundstation.engine.snapshots import Scene, TickFrame, build_snapshot, max
 from groundstation.engine.state import RUNNING, Event, MissionResult, StationSnapshot
 from groundstation.engine.tick import ControlTick, TickInput, fleet_rows, membership_after
 from groundstation.errors import CommandRefused, FormationError, GroundStationError, LinkError
-from groundstation.link.fleet import FleetLink, VehicleLinkSpec, VehicleTelemetry
+from groundstation.link.types import (
+    ActionFailed,
+    Failure,
+    FleetLink,
+    LinkFactory,
+    VehicleLinkSpec,
+    VehicleTelemetry,
+)
 from groundstation.mission.plan import FlightPlan, start_problem
 
 __all__ = ["Command", "MissionResult", "Station"]
@@ -58,6 +67,7 @@ DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its ans
 # A link's one-way delay (half its fastest round trip) may exceed the mission's vehicle.latency_s (which the
 # control law and the safety filter's prediction are designed for) by this much; beyond it formation flight is
 # refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms with 100 ms jitter >= 0.2 s.
+# In formation flight the same bound is watched (engine.link_delay): a link beyond it takes its vehicle out.
 DELAY_ALLOWANCE_S = 0.15
 
 
@@ -71,11 +81,11 @@ class Station:
         clock: Callable[[], float] = time.monotonic,
         log_path: Path | None = None,
         on_event: Callable[[Event], None] | None = None,
-        link_factory: Callable[..., FleetLink] | None = None,  # FleetLink's signature; None = FleetLink
+        link_factory: LinkFactory,  # MavsdkFleetLink, LockstepLink or a test's fake (see link.types)
         watchdog: bool = True,  # False: no watchdog thread (lockstep, where the loop's clock is virtual)
     ) -> None:
         self.plan = plan
-        self._link_factory, self._watchdog_thread = link_factory or FleetLink, watchdog
+        self._link_factory, self._watchdog_thread = link_factory, watchdog
         self._clock = clock
         self._log_path = log_path
         self._on_event = on_event
@@ -99,12 +109,16 @@ class Station:
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
+        self._delays = LinkDelayMonitor(self._ids, max(MIN_POSITION_RATE_HZ, plan.rate_hz))  # and during it
+        self._probes: set[asyncio.Task[Any]] = set()  # the link delay probes (of this and earlier flights)
+        self._probes_stop = asyncio.Event()
         self._left: dict[int, str] = {}  # vehicles that left the formation during the mission run, and why
         # (end of the last tick before the stall, clock() when the watchdog stopped everyone), until reported
         self._stall_pending: tuple[float, float] | None = None
         self._runner = MissionRunner(self, plan)
         response = ResponseMonitor(self._ids, self._guidance.vehicle_model, self._loop.period_s)
-        self._control = ControlTick(plan, self._ids, self._guidance, self._failsafe, response)
+        self._control = ControlTick(plan, self._ids, self._guidance, self._failsafe, response,
+                                    allowed_delay_s=plan.vehicle.latency_s + DELAY_ALLOWANCE_S)
         self._telemetry: Mapping[int, VehicleTelemetry] = {}
         self._frame = self._control.idle_frame(self._clock())
         self._snapshot_of: TickFrame | None = None
@@ -143,6 +157,9 @@ class Station:
         finally:
             self._watchdog.close()
             self._loop.stop()
+            self._probes_stop.set()
+            if self._probes:  # before the link closes: a MAVSDK call waiting then never returns
+                await asyncio.wait(self._probes, timeout=DRAIN_S)
             for task in list(self._tasks):
                 task.cancel()
             await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -290,6 +307,11 @@ class Station:
         self._streaming = set(self._ids)
         self._formation_active = True
         self._watchdog.enabled = True
+        self._delays.reset()
+        self._probes_stop = stop = asyncio.Event()
+        self._probes = {t for t in self._probes if not t.done()}
+        self._probes.add(self._spawn(probe_until(stop, self._ids, self.link.round_trip_s, self._delays),
+                                     "link delay probes"))  # fmt: skip
         try:
             await asyncio.wait_for(self._wait_streaming(), timeout=2.0 + PRIME_S)
             await self._each(Command.FORMATION_START, None, self.link.start_offboard, checked=True,
@@ -425,12 +447,14 @@ class Station:
         *,
         checked: bool = False,
         done: str = "",
+        ids: list[int] | None = None,
     ) -> None:
-        """Run ``action`` on the target vehicles concurrently; one Event per failure; raise on the first."""
+        """Run ``action`` on the target vehicles (or ``ids``) concurrently; one Event per failure; raise on the
+        first."""
         if not checked:
             self._refuse_unless(command, system_id)
-        ids = self._targets(system_id)
-        results = await self.link.for_all(lambda sid: _retry_unanswered(action, sid), ids)
+        targets = self._targets(system_id) if ids is None else ids
+        results = await self.link.for_all(lambda sid: _retry_unanswered(action, sid), targets)
         failures = {i: e for i, e in results.items() if e is not None}
         for sid, exc in failures.items():
             reason = exc.reason if isinstance(exc, CommandRefused) else str(exc)
@@ -440,7 +464,7 @@ class Station:
             sid = next(iter(reasons))
             text = reasons[sid] if len(reasons) == 1 else "; ".join(f"vehicle {i}: {r}" for i, r in reasons.items())
             raise CommandRefused(text, system_id=sid, command=command)
-        who = "all vehicles" if system_id is None else f"vehicle {system_id}"
+        who = _plural_ids(ids) if ids is not None else "all vehicles" if system_id is None else f"vehicle {system_id}"
         self._emit("command", f"{command}: {who} ok" + (f", {done}" if done else ""), system_id=system_id)
 
     async def _leave_formation(
@@ -477,7 +501,9 @@ class Station:
             except CommandRefused as exc:
                 if tel.connected:
                     raise
-                raise CommandRefused(f"not heard (no heartbeat): {exc.reason}", system_id=system_id) from exc
+                failure = exc.failure if isinstance(exc, ActionFailed) else Failure.REFUSED
+                raise ActionFailed(f"not heard (no heartbeat): {exc.reason}", system_id=system_id,
+                                   failure=failure) from exc
 
         return run
 
@@ -529,8 +555,12 @@ class Station:
             self._telemetry = self.link.all_telemetry()
         if self._stall_pending is not None:
             self._report_stall(now)
+        self._delays.observe(now, self._telemetry)
+        delays = ({i: d for i in self._ids if (d := self._delays.delay_s(i)) is not None}
+                  if self._formation_active else {})  # fmt: skip
         out = self._control(TickInput(now, tick.period_s, tick.lateness_s, self._telemetry,
-                                      frozenset(self._streaming), self._formation_active, self._runner.advancing))  # fmt: skip
+                                      frozenset(self._streaming), self._formation_active, self._runner.advancing,
+                                      delays, self.link_delay_s))  # fmt: skip
         for setpoint in out.setpoints:
             self.link.send_velocity_ned_nowait(setpoint.system_id, setpoint.vel_ned_mps, setpoint.yaw_deg)
         for event in out.events:
@@ -566,6 +596,7 @@ class Station:
             self._formation_off_reason = reason
         self._formation_active = False
         self._watchdog.enabled = False
+        self._probes_stop.set()  # the probes end by themselves (see link_delay.probe_until)
         streaming, self._streaming = self._streaming | set(), set()
         return streaming
 
@@ -644,8 +675,11 @@ class Station:
         or ``limits.settle_timeout_s`` has passed (an event says the next step starts anyway). Mission time is
         frozen meanwhile (the caller is between reference steps); a pause restarts the timeout. A step that
         starts in motion (chained gotos) is not held."""
-        if not self._guidance.starts_at_rest(index):
-            return
+        if self._guidance.starts_at_rest(index):
+            await self._until_settled(state, "the next step starts anyway")
+
+    async def _until_settled(self, state: Callable[[], str], otherwise: str) -> None:
+        """:meth:`wait_settled`'s wait; ``otherwise``: what the timeout's event says happens."""
         limits = self.plan.limits
         started_s = self._clock()
         deadline_s = started_s + limits.settle_timeout_s
@@ -663,7 +697,7 @@ class Station:
             elif self._clock() >= deadline_s:
                 shown = "unknown" if error_m is None else f"{error_m:.2f} m"
                 self._emit("mission", f"formation not settled within {limits.settle_timeout_s:g} s (error "
-                           f"{shown} > {limits.settle_error_m:g} m): the next step starts anyway", level="warning")  # fmt: skip
+                           f"{shown} > {limits.settle_error_m:g} m): {otherwise}", level="warning")  # fmt: skip
                 return
             await asyncio.sleep(self._loop.period_s)
 
@@ -683,11 +717,56 @@ class Station:
             await asyncio.sleep(self._loop.period_s)
 
     async def mission_land(self, *, rtl: bool, timeout_s: float) -> None:
-        """Land (or RTL) everyone and wait until all are on the ground and disarmed."""
+        """Land (or RTL) everyone and wait until all are on the ground and disarmed.
+
+        A landing is PX4's AUTO.LAND, which the safety filter cannot steer: PX4 holds a land point (where the
+        command found the vehicle, moved on by its braking distance) on its estimate while it descends, and the
+        truth strays from it (estimate error, a slow velocity loop: p95 1.2 m per vehicle over 20 Monte Carlo trials), so two
+        neighbours 2.9 m apart came 0.98 m apart (trial 232). So a formation lands from its slots (settled, as
+        before a goto), and only vehicles whose predicted land points are ``limits.min_separation_m +
+        limits.estimate_margin_m + 2 limits.land_drift_m`` apart descend together: closer ones land in waves
+        (``core.limits.landing_waves``), each once the one before is on the ground and the formation has settled
+        again, while the others keep flying the formation under the safety filter, which avoids the landing
+        vehicles as moving bodies. Waves rather
+        than spreading the formation first (a change the mission did not plan, needing room it may not have) or
+        descending in offboard (PX4 still lands the last metre on its own): no airspace is needed, the filter
+        keeps watching whoever waits, and only the pairs that need it cost time (one descent per extra wave)."""
+        while not rtl and self._formation_active:  # each wave from a settled formation
+            await self._until_settled(lambda: self._runner.state, "landing anyway")
+            waves = self._landing_waves()
+            if len(waves) < 2:
+                break
+            await self._land_wave(waves[0], timeout_s)
         await self._leave_formation(Command.RTL if rtl else Command.LAND, None,
                                     self.link.return_to_launch if rtl else self.link.land)  # fmt: skip
         await self._each("landed", None, lambda sid: self.link.wait_until(
             lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
+
+    def _landing_clearance_m(self) -> float:
+        limits = self.plan.limits
+        return limits.min_separation_m + limits.estimate_margin_m + 2.0 * limits.land_drift_m
+
+    def _landing_waves(self) -> list[list[int]]:
+        """The vehicles flying in the formation in landing waves by PX4's land points (their estimated positions
+        moved on by the braking distance, ``core.limits.px4_land_point_ne``); the last wave also takes everyone
+        else in the air."""
+        tel = self.link.all_telemetry()
+        ids = [i for i in self._ids if i in self._streaming]
+        points = np.array([px4_land_point_ne(tel[i].pos_ned_m, tel[i].vel_ned_mps) for i in ids]).reshape(-1, 2)
+        waves = [[ids[k] for k in wave] for wave in landing_waves(points, self._landing_clearance_m())]
+        if len(waves) > 1:
+            self._emit("mission", f"landing in {len(waves)} waves ({'; '.join(_plural_ids(w) for w in waves)}): "
+                                  f"land points closer than {self._landing_clearance_m():g} m do not descend "
+                                  "together")  # fmt: skip
+        return waves
+
+    async def _land_wave(self, wave: list[int], timeout_s: float) -> None:
+        """``wave`` leaves the formation and lands; the others fly on (the filter avoids the landing ones) until
+        the wave is on the ground."""
+        self._streaming.difference_update(wave)
+        await self._each(Command.LAND, None, self.link.land, checked=True, ids=wave)
+        await self._each("landed", None, lambda sid: self.link.wait_until(
+            lambda t: not t.in_air, sid, timeout_s, "landed"), checked=True, ids=wave)  # fmt: skip
 
     async def mission_failed(self, reason: str) -> None:
         """The mission could not go on: whoever is in the air holds."""
@@ -760,8 +839,8 @@ async def _retry_unanswered(action: Callable[[int], Awaitable[None]], system_id:
     for attempt in range(NO_ANSWER_RETRIES + 1):
         try:
             return await action(system_id)
-        except CommandRefused as exc:
-            if "TIMEOUT" not in exc.reason or attempt == NO_ANSWER_RETRIES:
+        except ActionFailed as exc:
+            if exc.failure is not Failure.NO_ANSWER or attempt == NO_ANSWER_RETRIES:
                 raise
 
 

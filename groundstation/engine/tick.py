@@ -31,7 +31,8 @@ MAX_DT_PERIODS = 5  # after a stall, the guidance integrates at most this many p
 @dataclass(frozen=True, slots=True)
 class TickInput:
     """What one tick is given: the time (station clock, s), the schedule's period and lateness (s), the link's
-    cached telemetry, who flies in the formation, whether it flies, and whether mission time runs."""
+    cached telemetry, who flies in the formation, whether it flies, whether mission time runs, each link's
+    one-way delay measured in flight ((delay s, probes) by system id; empty out of formation) and before it (s)."""
 
     now_s: float
     period_s: float
@@ -40,6 +41,8 @@ class TickInput:
     streaming: frozenset[int]
     formation_active: bool
     advancing: bool
+    delays_s: Mapping[int, tuple[float, int]] = field(default_factory=dict)
+    preflight_delay_s: Mapping[int, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,11 +94,12 @@ def fleet_rows(telemetry: Mapping[int, VehicleTelemetry], ids: list[int], name: 
 
 
 class ControlTick:
-    """The rules of one tick over the station's guidance, failsafes and response monitor (fleet order ``ids``)."""
+    """The rules of one tick over the station's guidance, failsafes and response monitor (fleet order ``ids``);
+    ``allowed_delay_s``: the one-way link delay beyond which a vehicle leaves the formation."""
 
     def __init__(self, plan: FlightPlan, ids: list[int], guidance: Guidance, failsafe: FailsafeMonitor,
-                 response: ResponseMonitor) -> None:  # fmt: skip
-        self._plan, self._ids = plan, ids
+                 response: ResponseMonitor, *, allowed_delay_s: float) -> None:  # fmt: skip
+        self._plan, self._ids, self._allowed_delay_s = plan, ids, allowed_delay_s
         self.guidance, self.failsafe, self.response = guidance, failsafe, response
         self._cmd_speed_mps = np.zeros(len(ids))  # horizontal speeds commanded at the last tick
         self._last_tick_s: float | None = None
@@ -116,6 +120,8 @@ class ControlTick:
         pos, vel = fleet_rows(telemetry, ids, "pos_ned_m"), fleet_rows(telemetry, ids, "vel_ned_mps")
         fs = self.failsafe
         actions = fs.update(now, telemetry, pos, streaming, tick.formation_active, self._cmd_speed_mps)
+        if tick.formation_active:
+            actions += fs.slow_links(tick.delays_s, self._allowed_delay_s, streaming)
         out, cmd, setpoints, events = None, None, (), []
         commanded, self._cmd_speed_mps = self._cmd_speed_mps, np.zeros(len(ids))
         if tick.formation_active:
@@ -124,8 +130,12 @@ class ControlTick:
             # altitudes above the mission's reference, for the fence's altitude band
             pos_alt = pos - np.column_stack((np.zeros((len(pos), 2)), base_down))
             active = np.array([i in streaming for i in ids])
-            ages = np.array([fs.age_s(telemetry.get(i), now, float(commanded[k])) for k, i in enumerate(ids)])
-            out = self.guidance.step(dt, pos, vel, active, advance=tick.advancing, age_s=ages)
+            # what the station knows of a vehicle is as old as its telemetry plus the link's measured delay
+            ages = np.array([fs.age_s(telemetry.get(i), now, float(commanded[k]))
+                             + tick.delays_s.get(i, (tick.preflight_delay_s.get(i, 0.0), 0))[0]
+                             for k, i in enumerate(ids)])  # fmt: skip
+            landing = np.array([(t := telemetry.get(i)) is not None and t.flight_mode == "LAND" for i in ids])
+            out = self.guidance.step(dt, pos, vel, active, advance=tick.advancing, age_s=ages, landing=landing)
             cmd = out.vel_ned_mps.copy()
             if out.safety is not None:
                 pair = out.safety.closest_pair

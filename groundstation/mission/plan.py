@@ -103,6 +103,7 @@ class SafetyLimits:
     min_separation_m: float
     estimate_margin_m: float
     separation_influence_m: float | None
+    land_drift_m: float
     obstacle_margin_m: float
     min_altitude_m: float
     max_altitude_m: float

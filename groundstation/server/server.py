@@ -25,6 +25,7 @@ from groundstation.engine.state import Event
 from groundstation.engine.station import Station
 from groundstation.errors import CommandRefused, GroundStationError
 from groundstation.headless import emulated
+from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.schema import Mission
 from groundstation.server.endpoint import claim_socket_path
@@ -278,7 +279,8 @@ async def serve(mission: Mission, path: Path, *, log_path: Path | None, exit_whe
 
     limits = mission.limits
     try:
-        async with Station(flight_plan(mission), log_path=log_path, on_event=record) as station:
+        async with Station(flight_plan(mission), log_path=log_path, on_event=record,
+                           link_factory=MavsdkFleetLink) as station:
             watch = OperatorWatch(station, after_s=limits.no_operator_after_s, action=limits.no_operator_action,
                                   exit_when_idle=exit_when_idle)  # fmt: skip
             async with ControlServer(station, history, watch, path, sim_pid=sim_pid):

@@ -4,9 +4,11 @@ judged on the emulator's truth; the same outcomes as the real-time flights in te
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.util
 import itertools
 import json
+import math
 import subprocess
 import sys
 import threading
@@ -62,6 +64,31 @@ def test_a_loop_waiting_on_nothing_is_a_deadlock() -> None:
         await asyncio.get_running_loop().create_future()
 
     with pytest.raises(Deadlock):
+        run_virtual(main())
+
+
+def test_a_timeout_re_armed_for_its_remainder_ends_at_its_deadline() -> None:
+    """asyncio runs a timer up to its clock resolution early: a wait re-armed for the remainder (as
+    TelemetryCache.wait_for) once spun for ever at one virtual instant (the downlink-loss flight's seed 3)."""
+
+    async def main() -> tuple[float, float]:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 1e-10
+        while deadline - loop.time() > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.Event().wait(), deadline - loop.time())
+        return loop.time(), deadline
+
+    now, deadline = run_virtual(main(), start_s=13.1)
+    assert now == deadline
+
+
+def test_callbacks_spinning_at_one_instant_are_a_deadlock() -> None:
+    async def main() -> None:
+        while True:
+            await asyncio.sleep(0)
+
+    with pytest.raises(Deadlock, match="spinning at one instant"):
         run_virtual(main())
 
 
@@ -151,17 +178,18 @@ def test_the_station_can_be_driven_step_by_step() -> None:
     """Lockstep as a context manager: the caller drives the station, the emulator is at hand."""
     survey = mission("survey-line.yaml")
 
-    async def main() -> tuple[list[str], float]:
+    async def main() -> tuple[list[str], float, str | None]:
         async with Lockstep(survey, seed=3) as ls:
             await ls.station.connect()
             await ls.station.arm()
             armed = [t.mode for t in ls.truth() if t.armed]
             await ls.station.takeoff()
-            return armed, min(t.altitude_m for t in ls.truth())
+            return armed, min(t.altitude_m for t in ls.truth()), ls.station.check("takeoff")
 
-    armed, altitude = run_virtual(main())
+    armed, altitude, again = run_virtual(main())
     assert len(armed) == 4
     assert altitude > survey.altitude_m - 0.6
+    assert again is not None and "already in air" in again and "groundstation land|hold|rtl MISSION" in again
 
 
 # -- command line and Monte Carlo -----------------------------------------------------------------------------
@@ -215,7 +243,7 @@ def test_the_lag_knob_is_calibrated_on_the_px4_response() -> None:
     assert all(min(gains) <= p[bench.LAG_KNOB] <= max(gains) for p in plan["vehicle_params"].values())
 
 
-@pytest.mark.parametrize("seed", [1, 2])  # seed 3 does not finish in virtual time (not yet understood)
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6])
 def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> None:
     """Issue 9, case 3: vehicle 4's telemetry stops but it still hears the station (downlink-only loss) in the
     middle of the line's slide along itself: it is dropped and held (not left on MAVSDK's resent setpoint), and the
@@ -230,3 +258,79 @@ def test_a_follower_with_downlink_loss_only_is_held_and_avoided(seed: int) -> No
     assert any("vehicle 4 stale" in t and "dropped from the formation and held" in t for t in texts), texts
     assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
     assert not result.ok and "vehicle 4" in result.mission.reason, result.mission
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_latency_switched_on_in_formation_flight_makes_all_hold(seed: int) -> None:
+    """Issue 9, case 4 in flight: 300 ms latency with 100 ms jitter on every link from 1 s into the first goto
+    (the station measured fast links before the formation flew). The in-flight probes see a leader's link beyond
+    what the safety prediction allows: all hold, the mission fails (not "done"), and the truth separation held."""
+    demo = mission("demo.yaml")
+    slow = LockstepFault(0, "latency", {"latency_ms": 300, "jitter_ms": 100}, step="goto", after_s=1.0)
+    result = run_lockstep(demo, seed=seed, faults=[slow])
+    texts = failsafes(result)
+    assert any("link delay" in t and "leader, all vehicles hold" in t for t in texts), texts
+    assert result.mission.state == "failed" and "link delay" in result.mission.reason, result.mission
+    assert result.min_separation_m >= demo.limits.min_separation_m, result.min_separation_m
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_follower_whose_link_turns_slow_in_flight_is_held_and_avoided(seed: int) -> None:
+    """The same latency on follower 4's link only, switched on while the line hovers: 4 is dropped and held (its
+    setpoints would be late), then the line slides along itself towards 4: nobody comes closer to it than the
+    minimum (truth), and the result says so."""
+    survey = mission("survey-line.yaml")
+    steps = [*survey.steps[:2], HoldStep(duration_s=10.0), GotoStep(waypoints_ne_m=[(0.0, 2.5)], speed_mps=3.0),
+             HoldStep(duration_s=1.0), LandStep()]  # fmt: skip
+    limits = survey.limits.model_copy(update={"settle_timeout_s": 3.0})
+    slow = LockstepFault(4, "latency", {"latency_ms": 300, "jitter_ms": 100}, step="hold", after_s=0.5)
+    result = run_lockstep(survey.model_copy(update={"steps": steps, "limits": limits}), seed=seed, faults=[slow])
+    texts = failsafes(result)
+    assert any("vehicle 4 link delay" in t and "dropped from the formation and held" in t for t in texts), texts
+    assert not any(f"vehicle {i} link delay" in t for i in (1, 2, 3) for t in texts), texts
+    assert result.min_separation_m >= survey.limits.min_separation_m, result.min_separation_m
+    assert result.mission.state == "incomplete" and "vehicle 4 link delay" in result.mission.reason, result.mission
+    assert result.landed_disarmed, result.final_truth
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_follower_held_in_the_middle_of_a_9_vehicle_square_is_avoided(seed: int) -> None:
+    """Issue 9, case 1 (vehicles passed a held one at 0.105 m in a 9-vehicle square): the centre follower's link
+    goes down both ways 2 s into the square's flight north; PX4 holds it (offboard loss) where it is, and the
+    south row flies on through where it hovers, there and back. Nobody comes closer than the minimum (truth), and
+    the result is not "done"."""
+    square = mission("square-9.yaml")
+    drop = LockstepFault(7, "link_down", step="goto", after_s=2.0)
+    result = run_lockstep(square, seed=seed, faults=[drop], settle_after_s=10.0)
+    texts = failsafes(result)
+    assert any("vehicle 7 stale" in t and "dropped from the formation and held" in t for t in texts), texts
+    assert result.min_separation_m >= square.limits.min_separation_m, result.min_separation_m
+    assert not result.ok and "vehicle 7" in result.mission.reason, result.mission
+    held = result.final_truth[6]
+    assert held.mode == HOLD and not held.landed, held  # it never heard the land: still hovering, named
+    assert all(t.landed for k, t in enumerate(result.final_truth) if k != 6), result.final_truth
+
+
+def test_neighbours_closer_than_the_landing_clearance_land_one_after_the_other(tmp_path: Path) -> None:
+    """PX4's AUTO.LAND is not under the safety filter: a square of 4.8 m sides (< min_separation_m +
+    estimate_margin_m + 2 land_drift_m = 5.5 m, diagonals 6.8 m) lands a diagonal first; the others fly the
+    formation meanwhile and land once it is on the ground (in one more wave or two, by their land points then); by
+    truth no pair comes under the minimum separation while landing."""
+    text = (MISSIONS / "demo.yaml").read_text()
+    text = text[:text.index("steps:")] + ("steps:\n  - takeoff\n  - formation: {shape: square, "
+                                          "spacing_m: 4.8}\n  - hold: 2\n  - land\n")  # fmt: skip
+    path = tmp_path / "square.yaml"
+    path.write_text(text)
+    square = load_mission(path)
+    result = run_lockstep(square, seed=3, response="px4")
+    assert result.ok and result.landed_disarmed, result.mission
+    texts = [e.text for e in result.events]
+    plan = next(t for t in texts if t.startswith("landing in"))
+    assert plan.startswith("landing in 2 waves") and "closer than 5.5 m" in plan, plan
+    lands = [k for k, t in enumerate(texts) if t.startswith("land: ")]
+    wave = texts[lands[0]].removeprefix("land: vehicles ").removesuffix(" ok")
+    assert wave in ("1, 4", "2, 3")  # a diagonal (the start layout is the square: 1-4 and 2-3 are its diagonals)
+    assert lands[0] < texts.index(f"landed: vehicles {wave} ok") < lands[1]
+    assert texts[lands[-1]] == "land: all vehicles ok"
+    assert square.limits.min_separation_m <= result.min_landing_separation_m < math.inf
+    assert result.min_separation_m >= square.limits.min_separation_m

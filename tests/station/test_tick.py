@@ -38,7 +38,7 @@ def tick() -> ControlTick:
     guidance = Guidance(PLAN)
     leaders = {IDS[i] for i in PLAN.leader_indices}
     control = ControlTick(PLAN, IDS, guidance, FailsafeMonitor(PLAN, IDS, leaders),
-                          ResponseMonitor(IDS, guidance.vehicle_model, PERIOD_S))  # fmt: skip
+                          ResponseMonitor(IDS, guidance.vehicle_model, PERIOD_S), allowed_delay_s=0.2)  # fmt: skip
     guidance.begin(np.array([[*SLOTS_NE[i], -5.0] for i in IDS]), np.zeros((len(IDS), 3)), mission=False)
     return control
 
