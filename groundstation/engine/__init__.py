@@ -8,14 +8,15 @@ Modules: ``station`` (commands, lifecycle, the tick's shell: telemetry in, setpo
 (the pure :class:`ControlTick`: time, telemetry and formation state -> setpoints, failsafe actions, frame),
 ``commands`` (the :class:`Command` enum and its one ``availability`` rule), ``runner`` (mission steps, through the
 small ``MissionHost`` protocol: it never imports the station), ``guidance`` (reference + pure core ->
-setpoints), ``failsafe`` (pure decisions), ``loop`` (fixed-rate schedule + watchdog), ``snapshots`` / ``state``
-(what is published), ``flightlog``, ``response_monitor``.
+setpoints), ``failsafe`` (pure decisions), ``link_delay`` (the in-flight link delay watch), ``loop``
+(fixed-rate schedule + watchdog), ``snapshots`` / ``state`` (what is published), ``flightlog``,
+``response_monitor``.
 
 Threads and processes (who owns what):
 
 - **The asyncio loop** (one thread) owns the engine: every ``Station`` attribute, the tick (synchronous, never
-  awaits a vehicle), the mission runner task, the command coroutines, the link's telemetry-storing tasks and
-  the flight log. Only this thread reads or writes engine state; commands from clients arrive as coroutines on
+  awaits a vehicle), the mission runner task, the command coroutines, the link delay probes, the link's
+  telemetry-storing tasks and the flight log. Only this thread reads or writes engine state; commands from clients arrive as coroutines on
   it (the server runs on the same loop).
 - **The watchdog thread** (``loop.Watchdog``) only reads the loop's last tick time and, when ticks stop, calls
   ``Station._on_stall``: it records the stall (one tuple assignment, reported by the next tick), reads who is
