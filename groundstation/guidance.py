@@ -38,6 +38,10 @@ OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry, until it
 OTHER_STOPPED_AFTER_S = 1.0
 OTHER_STOP_MARGIN_S = 0.5
 OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last velocity for at most this long
+# a vehicle in PX4's AUTO.LAND strays from where it began landing at up to this speed (0.42-0.49 m/s seen in the
+# Monte Carlo's landings, seed 1 trial 232), up to limits.land_drift_m: its body grows at that rate, so the vehicles
+# still in the formation make room gradually rather than at the step of a wider body (which pushed them at 2.8 m/s)
+LAND_DRIFT_GROWTH_MPS = 0.5
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
 MAX_CLIMB_MPS = 1.5
@@ -69,6 +73,8 @@ class Guidance:
         self._steps = mission.steps
         self.in_mission = True
         self.time_s = 0.0
+        self._clock_s = 0.0  # the ticks' own clock (every step advances it; time_s stands still in a hold)
+        self._landing_since_s = np.full(len(mission.fleet), np.nan)  # _clock_s when each began AUTO.LAND
         self._sample = self._reference.at(0.0)
         self._vel_cmd_ne: np.ndarray | None = None  # last horizontal command (rate limit)
         self._blend = VelocityBlend(len(mission.fleet))  # the velocity the law feeds back
@@ -249,7 +255,7 @@ class Guidance:
                   landing: np.ndarray | None) -> tuple[np.ndarray, SafetyResult | None]:  # fmt: skip
         """The safety filter over the active vehicles; every other vehicle in the air (held, dropped, landing,
         lost: its last position, carried by its velocity, with an uncertainty growing with its age, plus
-        ``limits.land_drift_m`` for one in PX4's AUTO.LAND, which may carry it that far from its land point) is a
+        what PX4's AUTO.LAND may have carried it from where it began landing, up to ``limits.land_drift_m``) is a
         body they avoid."""
         if not active.any():
             return cmd_ne, None
@@ -261,7 +267,8 @@ class Guidance:
         stopped_s = (OTHER_STOPPED_AFTER_S + OTHER_STOP_MARGIN_S
                      + np.linalg.norm(np.nan_to_num(vel_ne), axis=1) / self.vehicle_model.max_accel_mps2)  # fmt: skip
         moving = np.where((age > OTHER_STOPPED_AFTER_S)[:, None], 0.0, vel_ne)  # then held: its radius grows
-        drift_m = 0.0 if landing is None else np.where(landing[airborne], self.mission.limits.land_drift_m, 0.0)
+        drift_m = 0.0 if landing is None else np.minimum(
+            self.mission.limits.land_drift_m, LAND_DRIFT_GROWTH_MPS * self._landing_for_s(landing)[airborne])
         others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, moving,
                               OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s) + drift_m)  # fmt: skip
         result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
@@ -269,6 +276,13 @@ class Guidance:
         out = cmd_ne.copy()
         out[active] = result.u_ne_mps
         return out, result
+
+    def _landing_for_s(self, landing: np.ndarray) -> np.ndarray:
+        """(N,) seconds each vehicle has been in AUTO.LAND (0 for those not landing), from the ticks' clock."""
+        since = np.where(landing, np.where(np.isnan(self._landing_since_s), self._clock_s, self._landing_since_s),
+                         np.nan)  # fmt: skip
+        self._landing_since_s = since
+        return np.where(landing, self._clock_s - since, 0.0)
 
     # -- one tick ------------------------------------------------------------------------------------------
 
@@ -287,6 +301,7 @@ class Guidance:
         ``active`` (N,) bool: vehicles flying in the formation (the others are represented by their slots in
         the formation law, and are bodies to avoid for the safety filter); ``age_s`` (N,) telemetry ages;
         ``landing`` (N,) bool: in PX4's AUTO.LAND (a wider body, see :meth:`_filtered`)."""
+        self._clock_s += dt_s
         if advance or not self.in_mission:
             self.time_s += dt_s
         s = self._sample = self._reference.at(self.time_s)

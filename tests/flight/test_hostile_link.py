@@ -83,8 +83,9 @@ async def test_spoofer_stranger_and_port_thief_are_refused_and_the_formation_fli
         finally:
             for sender in (spoofer, stranger):
                 sender.close()
-    # by truth: vehicle 1 was never commanded down, the station's view of it was its own, separation held
-    flying = [s for s in flight.samples if s.flying[0] and s.snap.formation_active]
+    # by truth: vehicle 1 was never commanded down while the station steered it (in OFFBOARD: not while PX4 lands
+    # it, in its landing wave), the station's view of it was its own, separation held
+    flying = [s for s in flight.samples if s.flying[0] and s.snap.formation_active and s.truth[0].mode == "OFFBOARD"]
     assert flying, "no formation flight recorded"
     assert min(s.truth[0].altitude_m for s in flying) > plan.altitude_m - 1.5
     for s in flying:
