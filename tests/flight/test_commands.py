@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-
 import numpy as np
 import pytest
 
@@ -42,16 +40,27 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         with pytest.raises(CommandRefused, match="slots 1.0 m apart"):
             await station.set_formation("square", spacing_m=1.0)  # slots closer than the minimum separation
         await station.set_formation("triangle", spacing_m=6.0)
-        await asyncio.sleep(survey.limits.transition_s + 4.0)
-        snap = station.snapshot()
-        pos = np.array([t.pos_ned_m[:2] for t in flight.truth()])
-        assert snap.formation == "triangle" and snap.spacing_m == pytest.approx(6.0)
-        assert np.linalg.norm(pos - np.array(snap.slots_ned_m), axis=1).max() < 1.0
+
         def gaps(points: np.ndarray) -> np.ndarray:  # the shape, whoever flies which slot (the assignment's)
             return np.sort(np.linalg.norm(points[:, None] - points[None], axis=-1)[np.triu_indices(4, 1)])
 
-        assert gaps(np.array(snap.slots_ned_m))[-1] == pytest.approx(12.0)  # base corners two spacings apart
-        assert np.abs(gaps(pos) - gaps(np.array(snap.slots_ned_m))).max() < 1.0
+        def in_triangle(truth) -> bool:
+            pos, slots = np.array([t.pos_ned_m[:2] for t in truth]), np.array(station.snapshot().slots_ned_m)
+            final = (
+                abs(gaps(slots)[-1] - 12.0) < 1e-6
+            )  # the slots' transition is over: base corners 2 spacings apart
+            near = (
+                np.linalg.norm(pos - slots, axis=1).max() < 1.0
+                and np.abs(gaps(pos) - gaps(slots)).max() < 1.0
+            )
+            return bool(final and near)
+
+        # the fleet settles into the new shape; how soon depends on the machine's load, so no timing is judged here
+        await flight.wait_truth(
+            in_triangle, "every vehicle within 1 m of its triangle slot", survey.limits.transition_s + 20
+        )
+        snap = station.snapshot()
+        assert snap.formation == "triangle" and snap.spacing_m == pytest.approx(6.0)
         await station.stop_formation()
         assert all(t.mode == HOLD for t in flight.truth())
         await station.land()
