@@ -39,10 +39,19 @@ fence, in continuous time, provided that
    moves a brake's end point by ~0.1-0.2 m) and vehicles measured this tick; unmeasured vehicles are
    dead-reckoned with the filter's own commands and their margin grows by ``stale_growth_mps`` per second of age;
 4. every vehicle obeys the filter's output (the station sends it; ``record_sent`` if it sent something else);
-5. other bodies move within ``radius_m + other_accel_mps2 t^2 / 2`` of their constant-velocity extrapolation over
-   the horizon (the caller grows ``radius_m`` with telemetry age);
+5. other bodies move within ``radius_m + a t^2 / 2`` (a: the body's ``accel_mps2``, else ``other_accel_mps2``) of
+   their constant-velocity extrapolation over the horizon (the caller grows ``radius_m`` with telemetry age);
 6. the plan was feasible at the first call (vehicles start apart and inside the fence with room to brake).
    Otherwise the filter steers back toward safety (h recovers at rate gamma) and reports ``feasible=False``.
+
+Recovery: a barrier that is already negative (estimate noise, a body that grew, a vehicle that came in too close)
+asks every sample to recover by ``gamma |h|``, divided by that sample's sensitivity ``q`` -- about 0.001-0.005 m per
+m/s in the first samples after PX4's dead time -- so a few centimetres of deficit would ask for tens of m/s. Each
+row asks at most ``recovery_mps`` (default 2 m/s) beyond the brake: faster than a stale body's radius grows
+(1 m/s) and than a landing body's (0.5 m/s), so the filter still gains on them, but not a throw. At the design
+speed (4 m/s, the former cap) a 5 cm deficit threw a vehicle waiting beside a landing one toward the fence (the
+corridor mission, 4 seeds in 8 ended by the geofence failsafe); at 2 m/s that ended, and 120 Monte Carlo trials
+(seed 2) kept 0 breaches, minimum separation p1 2.38 m.
 
 Between samples the distance can dip below the sampled one by at most ``(2 v)^2 s^2 / (8 d) + a s^2 / 4`` (s the
 sample spacing, v ``design_speed_mps``, a the clamp): that is added to every required distance.
@@ -86,11 +95,15 @@ __all__ = [
 class MovingBodies:
     """Bodies the filter must avoid but cannot command (vehicles out of the formation: held, lost, landing):
     positions (k, 2) m, velocities (k, 2) m/s (NaN = unknown: treated as at rest), uncertainty radii (k,) m that
-    the caller grows with telemetry age. Rows with a NaN position are ignored."""
+    the caller grows with telemetry age, and optionally each body's bound on its acceleration away from that
+    constant-velocity extrapolation (k,) m/s^2 (None: the filter's ``other_accel_mps2`` for all; 0 for a body
+    whose radius already bounds where it can go, e.g. a vehicle PX4 holds in place). Rows with a NaN position
+    are ignored."""
 
     pos_ne_m: np.ndarray
     vel_ne_mps: np.ndarray
     radius_m: np.ndarray
+    accel_mps2: np.ndarray | None = None
 
     @classmethod
     def empty(cls) -> MovingBodies:
@@ -144,6 +157,7 @@ class SafetyFilter:
         accel_noise_mps2: float = 0.3,
         stale_growth_mps: float = 1.0,
         other_accel_mps2: float = 1.0,
+        recovery_mps: float = 2.0,
         slack_weight: float = 1e8,
         max_iterations: int = 12,
     ) -> None:
@@ -151,7 +165,7 @@ class SafetyFilter:
             raise FormationError("a safety filter needs at least one vehicle")
         for name, value in (("dt_s", dt_s), ("barrier_rate_per_s", barrier_rate_per_s),
                             ("brake_gain_per_s", brake_gain_per_s), ("design_speed_mps", design_speed_mps),
-                            ("slack_weight", slack_weight)):
+                            ("recovery_mps", recovery_mps), ("slack_weight", slack_weight)):
             if not (np.isfinite(value) and value > 0):
                 raise FormationError(f"safety filter {name} must be a positive number, got {value}")
         for name, value in (("min_separation_m", min_separation_m), ("margin_m", margin_m),
@@ -168,7 +182,7 @@ class SafetyFilter:
         self.stale_growth_mps = float(stale_growth_mps)
         self.other_accel_mps2 = float(other_accel_mps2)
         self.slack_w = float(1.0 / np.sqrt(slack_weight))
-        self.recovery_mps = float(design_speed_mps)  # most a violated row asks of |u - u_brake| (m/s)
+        self.recovery_mps = float(recovery_mps)  # most a violated row asks of |u - u_brake| (m/s)
         self.max_iterations = int(max_iterations)
         self.max_rows = 2 * n + 32  # working-set cap (NNLS cost grows with the cube of the rows); beyond: infeasible
         d = model.discrete(self.dt_s)
@@ -519,11 +533,13 @@ class _Groups:
             op = np.asarray(others.pos_ne_m, dtype=float).reshape(-1, 2)
             ov = np.nan_to_num(np.asarray(others.vel_ne_mps, dtype=float).reshape(-1, 2))
             orad = np.asarray(others.radius_m, dtype=float).reshape(-1)
+            oacc = (np.full(orad.size, f.other_accel_mps2) if others.accel_mps2 is None
+                    else np.asarray(others.accel_mps2, dtype=float).reshape(-1))  # fmt: skip
             keep = np.isfinite(op).all(axis=1) & np.isfinite(orad)
-            op, ov, orad = op[keep], ov[keep], orad[keep]
+            op, ov, orad, oacc = op[keep], ov[keep], orad[keep], oacc[keep]
             oc = (op[:, 0] + 1j * op[:, 1])[None, :] + (ov[:, 0] + 1j * ov[:, 1])[None, :] * f._t[:, None]
             oreq = (orad[None, :] + f.min_separation_m + f.margin_m + f.intersample_m
-                    + 0.5 * f.other_accel_mps2 * f._t[:, None] ** 2)
+                    + 0.5 * oacc[None, :] * f._t[:, None] ** 2)
             centres = np.hstack([centres, oc])
             req = np.hstack([req, oreq])
             bsign = np.concatenate([bsign, np.ones(orad.size)])

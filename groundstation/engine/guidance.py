@@ -22,6 +22,7 @@ from groundstation.core.apf import Obstacles
 from groundstation.core.control import clamp_norm
 from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
+from groundstation.core.limits import px4_land_point_ne
 from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
 from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
 from groundstation.engine.state import Obstacle
@@ -36,9 +37,10 @@ OTHER_GROWTH_MPS = 1.0  # and its growth with the age of its telemetry, until it
 OTHER_STOPPED_AFTER_S = 1.0
 OTHER_STOP_MARGIN_S = 0.5
 OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last velocity for at most this long
-# a vehicle in PX4's AUTO.LAND strays from where it began landing at up to this speed (0.42-0.49 m/s seen in the
-# Monte Carlo's landings, seed 1 trial 232), up to limits.land_drift_m: its body grows at that rate, so the vehicles
-# still in the formation make room gradually rather than at the step of a wider body (which pushed them at 2.8 m/s)
+# a vehicle in PX4's AUTO.LAND holds its land point, and strays from it at up to this speed
+# (0.42-0.49 m/s seen in the Monte Carlo's landings, seed 1 trial 232), up to limits.land_drift_m: its body is a disc
+# there, at rest, growing at that rate, so the vehicles still in the formation make room gradually rather than at the
+# step of a wider body (which pushed them at 2.8 m/s)
 LAND_DRIFT_GROWTH_MPS = 0.5
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
@@ -73,6 +75,7 @@ class Guidance:
         self.time_s = 0.0
         self._clock_s = 0.0  # the ticks' own clock (every step advances it; time_s stands still in a hold)
         self._landing_since_s = np.full(len(plan.fleet), np.nan)  # _clock_s when each began AUTO.LAND
+        self._landing_from_ne_m = np.full((len(plan.fleet), 2), np.nan)  # and its land point (common NE frame)
         self._sample = self._reference.at(0.0)
         self._vel_cmd_ne: np.ndarray | None = None  # last horizontal command (rate limit)
         self._blend = VelocityBlend(len(plan.fleet))  # the velocity the law feeds back
@@ -247,36 +250,53 @@ class Guidance:
     def _filtered(self, cmd_ne: np.ndarray, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray,
                   active: np.ndarray, age_s: np.ndarray | None,
                   landing: np.ndarray | None) -> tuple[np.ndarray, SafetyResult | None]:  # fmt: skip
-        """The safety filter over the active vehicles; every other vehicle in the air (held, dropped, landing,
-        lost: its last position, carried by its velocity, with an uncertainty growing with its age, plus
-        what PX4's AUTO.LAND may have carried it from where it began landing, up to ``limits.land_drift_m``) is a
-        body they avoid."""
+        """The safety filter over the active vehicles; every other vehicle in the air is a body they avoid.
+        Held, dropped or lost: its last position carried by its velocity, with an uncertainty growing with its
+        age. Landing (PX4's AUTO.LAND holds it at its land point): a disc at rest there, of the stray that PX4
+        allows it (``LAND_DRIFT_GROWTH_MPS``, up to ``limits.land_drift_m``) or as far as it has strayed, whichever
+        is larger; its velocity is not extrapolated (it is the estimate's noise and PX4's corrections, not a
+        path). A vehicle counts as landing from the tick the station sends it to land, before PX4's mode shows
+        it: as a held body it would have been given room for 1 m/s^2 of manoeuvre, a step that pushed the
+        vehicles next to it away at the filter's recovery speed."""
         if not active.any():
             return cmd_ne, None
         airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
+        lands = np.zeros(len(active), dtype=bool) if landing is None else landing & airborne
         ages = np.zeros(len(active)) if age_s is None else np.nan_to_num(age_s, nan=10.0, posinf=10.0)
-        vel_ne = vel_ned_mps[airborne, :2]
+        vel_ne = np.where(lands[:, None], 0.0, np.nan_to_num(vel_ned_mps[:, :2]))[airborne]
         age = ages[airborne]
         carried_s = np.minimum(age, OTHER_EXTRAPOLATE_MAX_S)[:, None]
         stopped_s = (OTHER_STOPPED_AFTER_S + OTHER_STOP_MARGIN_S
-                     + np.linalg.norm(np.nan_to_num(vel_ne), axis=1) / self.vehicle_model.max_accel_mps2)  # fmt: skip
+                     + np.linalg.norm(vel_ne, axis=1) / self.vehicle_model.max_accel_mps2)  # fmt: skip
         moving = np.where((age > OTHER_STOPPED_AFTER_S)[:, None], 0.0, vel_ne)  # then held: its radius grows
-        drift_m = 0.0 if landing is None else np.minimum(
-            self.plan.limits.land_drift_m, LAND_DRIFT_GROWTH_MPS * self._landing_for_s(landing)[airborne])
-        others = MovingBodies(pos_ned_m[airborne, :2] + np.nan_to_num(vel_ne) * carried_s, moving,
-                              OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s) + drift_m)  # fmt: skip
-        result = self._safety_filter(active)(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
-                                             others if airborne.any() else None)  # fmt: skip
+        centre = pos_ned_m[airborne, :2] + vel_ne * carried_s
+        radius = OTHER_RADIUS_M + OTHER_GROWTH_MPS * np.minimum(age, stopped_s)
+        if landing is not None:
+            for_s, from_ne = self._landing_for_s(landing, pos_ned_m, vel_ned_mps)
+            strayed = np.linalg.norm(pos_ned_m[:, :2] - from_ne, axis=1)
+            allowed = np.minimum(self.plan.limits.land_drift_m, LAND_DRIFT_GROWTH_MPS * for_s)
+            on_land = lands[airborne]
+            centre[on_land] = from_ne[lands]
+            radius[on_land] += np.maximum(allowed, strayed)[lands]
+        safety = self._safety_filter(active)
+        others = MovingBodies(centre, moving, radius, np.where(lands[airborne], 0.0, safety.other_accel_mps2))
+        result = safety(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
+                        others if airborne.any() else None)  # fmt: skip
         out = cmd_ne.copy()
         out[active] = result.u_ne_mps
         return out, result
 
-    def _landing_for_s(self, landing: np.ndarray) -> np.ndarray:
-        """(N,) seconds each vehicle has been in AUTO.LAND (0 for those not landing), from the ticks' clock."""
-        since = np.where(landing, np.where(np.isnan(self._landing_since_s), self._clock_s, self._landing_since_s),
-                         np.nan)  # fmt: skip
-        self._landing_since_s = since
-        return np.where(landing, self._clock_s - since, 0.0)
+    def _landing_for_s(self, landing: np.ndarray, pos_ned_m: np.ndarray,
+                       vel_ned_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """(N,) seconds each vehicle has been in AUTO.LAND (0 for those not landing), from the ticks' clock, and
+        (N, 2) the land point PX4 holds it at (``px4_land_point_ne`` when it began; NaN for those not landing
+        or not yet measured; common NE frame)."""
+        self._landing_since_s = np.where(landing, np.fmin(self._landing_since_s, self._clock_s), np.nan)
+        began = landing & np.isnan(self._landing_from_ne_m[:, 0]) & np.isfinite(pos_ned_m).all(axis=1)
+        self._landing_from_ne_m[~landing] = np.nan
+        for k in np.flatnonzero(began):
+            self._landing_from_ne_m[k] = px4_land_point_ne(pos_ned_m[k], vel_ned_mps[k])
+        return np.where(landing, self._clock_s - self._landing_since_s, 0.0), self._landing_from_ne_m
 
     # -- one tick ------------------------------------------------------------------------------------------
 

@@ -108,6 +108,7 @@ class Station:
         self._formation_active = False
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
+        self._landing: set[int] = set()  # vehicles sent out of the formation to land (waves, failsafe)
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
         self._delays = LinkDelayMonitor(self._ids, max(MIN_POSITION_RATE_HZ, plan.rate_hz))  # and during it
         self._probes: set[asyncio.Task[Any]] = set()  # the link delay probes (of this and earlier flights)
@@ -304,7 +305,7 @@ class Station:
         await self._check_link_delays()
         self._guidance.begin(self._positions(), self._velocities(), mission=mission)
         self._failsafe.reset()
-        self._streaming = set(self._ids)
+        self._streaming, self._landing = set(self._ids), set()
         self._formation_active = True
         self._watchdog.enabled = True
         self._delays.reset()
@@ -560,7 +561,7 @@ class Station:
                   if self._formation_active else {})  # fmt: skip
         out = self._control(TickInput(now, tick.period_s, tick.lateness_s, self._telemetry,
                                       frozenset(self._streaming), self._formation_active, self._runner.advancing,
-                                      delays, self.link_delay_s))  # fmt: skip
+                                      delays, self.link_delay_s, frozenset(self._landing)))  # fmt: skip
         for setpoint in out.setpoints:
             self.link.send_velocity_ned_nowait(setpoint.system_id, setpoint.vel_ned_mps, setpoint.yaw_deg)
         for event in out.events:
@@ -588,6 +589,7 @@ class Station:
             if not self._failsafe.own_action(sid, self._telemetry.get(sid)):
                 self._spawn(self.link.hold(sid), f"hold vehicle {sid}")
         elif kind is FailsafeKind.LAND_VEHICLE and sid is not None:
+            self._landing.add(sid)
             self._spawn(self.link.land(sid), f"land vehicle {sid}")
 
     def _formation_off(self, reason: str) -> set[int]:
@@ -763,6 +765,7 @@ class Station:
     async def _land_wave(self, wave: list[int], timeout_s: float) -> None:
         """``wave`` leaves the formation and lands; the others fly on (the filter avoids the landing ones) until
         the wave is on the ground."""
+        self._landing.update(wave)
         self._streaming.difference_update(wave)
         await self._each(Command.LAND, None, self.link.land, checked=True, ids=wave)
         await self._each("landed", None, lambda sid: self.link.wait_until(

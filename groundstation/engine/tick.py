@@ -32,7 +32,8 @@ MAX_DT_PERIODS = 5  # after a stall, the guidance integrates at most this many p
 class TickInput:
     """What one tick is given: the time (station clock, s), the schedule's period and lateness (s), the link's
     cached telemetry, who flies in the formation, whether it flies, whether mission time runs, each link's
-    one-way delay measured in flight ((delay s, probes) by system id; empty out of formation) and before it (s)."""
+    one-way delay measured in flight ((delay s, probes) by system id; empty out of formation) and before it (s),
+    and who the station sent out of the formation to land (PX4 holds them at a land point)."""
 
     now_s: float
     period_s: float
@@ -43,6 +44,7 @@ class TickInput:
     advancing: bool
     delays_s: Mapping[int, tuple[float, int]] = field(default_factory=dict)
     preflight_delay_s: Mapping[int, float] = field(default_factory=dict)
+    landing: frozenset[int] = frozenset()
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,7 +136,8 @@ class ControlTick:
             ages = np.array([fs.age_s(telemetry.get(i), now, float(commanded[k]))
                              + tick.delays_s.get(i, (tick.preflight_delay_s.get(i, 0.0), 0))[0]
                              for k, i in enumerate(ids)])  # fmt: skip
-            landing = np.array([(t := telemetry.get(i)) is not None and t.flight_mode == "LAND" for i in ids])
+            landing = np.array([i in tick.landing or ((t := telemetry.get(i)) is not None and t.flight_mode == "LAND")
+                                for i in ids])  # fmt: skip
             out = self.guidance.step(dt, pos, vel, active, advance=tick.advancing, age_s=ages, landing=landing)
             cmd = out.vel_ned_mps.copy()
             if out.safety is not None:

@@ -334,3 +334,25 @@ def test_neighbours_closer_than_the_landing_clearance_land_one_after_the_other(t
     assert texts[lands[-1]] == "land: all vehicles ok"
     assert square.limits.min_separation_m <= result.min_landing_separation_m < math.inf
     assert result.min_separation_m >= square.limits.min_separation_m
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6, 7, 8])
+def test_the_corridor_lands_in_waves_with_the_waiting_vehicles_holding_their_slots(seed: int) -> None:
+    """The corridor's 5 m square ends 5.5 m from its fence and lands a diagonal first. Meanwhile the waiting
+    pair flies the formation next to the landing pair's bodies, 4.6 m of which the safety filter keeps clear: by
+    truth they give way by less than 1.5 m (1.1-1.3 m seen; pushed at the recovery speed of 4 m/s, they were
+    thrown toward the fence, which ended the mission early in 4 seeds of 8) and everyone lands."""
+    corridor = mission("geofence-corridor.yaml")
+    result = run_lockstep(corridor, seed=seed, response="px4")
+    assert result.ok and result.landed_disarmed, result.mission
+    texts = [e.text for e in result.events]
+    first = next(e for e in result.events if e.text.startswith("land: vehicles "))
+    wave = [int(i) for i in first.text.removeprefix("land: vehicles ").removesuffix(" ok").split(", ")]
+    done = next(e for e in result.events if e.text == f"landed: {first.text.removeprefix('land: ')}")
+    assert texts.index(first.text) < texts.index(done.text) < texts.index("land: all vehicles ok")
+    during = (result.truth_t_s >= first.time_s) & (result.truth_t_s <= done.time_s)
+    waiting = [k for k in range(4) if k + 1 not in wave]
+    start = result.truth_pos_ned_m[np.argmax(during), waiting, :2]
+    moved = np.linalg.norm(result.truth_pos_ned_m[during][:, waiting, :2] - start, axis=-1).max()
+    assert moved < 1.5, f"a waiting vehicle strayed {moved:.2f} m while vehicles {wave} landed"
+    assert result.min_separation_m >= corridor.limits.min_separation_m
