@@ -114,15 +114,26 @@ def px4_land_point_ne(pos_ned_m: np.ndarray | None, vel_ned_mps: np.ndarray | No
     return np.asarray(pos_ned_m, dtype=float)[:2] + vel * (speed / (2.0 * PX4_MPC_ACC_HOR_MPS2) + PX4_BRAKE_DELAY_S)
 
 
-def landing_waves(pos_ne_m: np.ndarray, clearance_m: float) -> list[list[int]]:
+def landing_waves(pos_ne_m: np.ndarray, clearance_m: float, zone_m: float = 0.0) -> list[list[int]]:
     """Rows of ``pos_ne_m`` (n, 2) in landing waves: within a wave every two vehicles are at least
     ``clearance_m`` apart; a wave lands once the one before is on the ground, so two closer vehicles never
-    descend together. Greedy in row order (each vehicle joins the first wave it is clear of); one wave when all
-    are clear."""
+    descend together. And no vehicle outside a wave is closer than ``zone_m`` to two of its vehicles: a vehicle
+    waiting in the air gives way to each landing one's zone (the safety filter keeps it out), which it cannot do
+    for two at once from between them (it was pushed out sideways at up to 9 m/s, into its neighbour). Greedy in
+    row order (each vehicle joins the first wave it fits); one wave when all are clear."""
     dist = pairwise_distances(np.asarray(pos_ne_m, dtype=float))
+    near = dist < zone_m  # NaN (unknown position): never near, never clear
+    rows = np.arange(dist.shape[0])
+
+    def fits(k: int, wave: list[int]) -> bool:
+        members = [*wave, k]
+        outside = np.setdiff1d(rows, members)
+        return all(dist[k, j] >= clearance_m for j in wave) and bool(
+            (near[np.ix_(outside, members)].sum(axis=1) <= 1).all())
+
     waves: list[list[int]] = []
-    for k in range(dist.shape[0]):
-        wave = next((w for w in waves if all(dist[k, j] >= clearance_m for j in w)), None)
+    for k in rows.tolist():
+        wave = next((w for w in waves if fits(k, w)), None)
         if wave is None:
             waves.append([k])
         else:

@@ -29,7 +29,7 @@ from groundstation.core.limits import landing_waves, px4_land_point_ne
 from groundstation.engine.commands import Command, Situation, availability, link_lost
 from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
 from groundstation.engine.flightlog import FlightLogWriter
-from groundstation.engine.guidance import Guidance
+from groundstation.engine.guidance import OTHER_RADIUS_M, Guidance
 from groundstation.engine.link_delay import DRAIN_S, LinkDelayMonitor, probe_until
 from groundstation.engine.loop import FixedRateLoop, Tick, Watchdog
 from groundstation.engine.response_monitor import ResponseMonitor
@@ -748,6 +748,12 @@ class Station:
         limits = self.plan.limits
         return limits.min_separation_m + limits.estimate_margin_m + 2.0 * limits.land_drift_m
 
+    def _landing_zone_m(self) -> float:
+        """How far the safety filter keeps a vehicle in the formation from a landing one's land point (its body:
+        ``OTHER_RADIUS_M`` + ``land_drift_m``, plus the minimum separation and the estimate margin)."""
+        limits = self.plan.limits
+        return OTHER_RADIUS_M + limits.land_drift_m + limits.min_separation_m + limits.estimate_margin_m
+
     def _landing_waves(self) -> list[list[int]]:
         """The vehicles flying in the formation in landing waves by PX4's land points (their estimated positions
         moved on by the braking distance, ``core.limits.px4_land_point_ne``); the last wave also takes everyone
@@ -755,7 +761,8 @@ class Station:
         tel = self.link.all_telemetry()
         ids = [i for i in self._ids if i in self._streaming]
         points = np.array([px4_land_point_ne(tel[i].pos_ned_m, tel[i].vel_ned_mps) for i in ids]).reshape(-1, 2)
-        waves = [[ids[k] for k in wave] for wave in landing_waves(points, self._landing_clearance_m())]
+        waves = [[ids[k] for k in wave] for wave in landing_waves(points, self._landing_clearance_m(),
+                                                                 self._landing_zone_m())]  # fmt: skip
         if len(waves) > 1:
             self._emit("mission", f"landing in {len(waves)} waves ({'; '.join(_plural_ids(w) for w in waves)}): "
                                   f"land points closer than {self._landing_clearance_m():g} m do not descend "

@@ -88,6 +88,23 @@ def test_landing_waves_keep_every_pair_of_a_wave_the_clearance_apart():
             assert (d[np.triu_indices(len(wave), 1)] >= clearance).all()
     unknown = np.array([[0, 0.0], [np.nan, np.nan], [0, 20]])
     assert landing_waves(unknown, 5.0) == [[0, 2], [1]]  # an unknown position lands on its own
+    assert landing_waves(unknown, 5.0, 4.5) == [[0, 2], [1]]
+
+
+def test_no_vehicle_waits_between_two_landing_ones():
+    line = np.array([[0, 0.0], [0, 4], [0, 8], [0, 12]])
+    assert landing_waves(line, 5.0) == [[0, 2], [1, 3]]  # 1 would wait 4 m from both 0 and 2
+    assert landing_waves(line, 5.0, 4.5) == [[0, 3], [1], [2]]  # each waiting vehicle near one landing one
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        pos = rng.uniform(0, 15, (6, 2))
+        waves = landing_waves(pos, 5.5, 4.5)
+        assert sorted(k for w in waves for k in w) == list(range(6))
+        for wave in waves:
+            d = pairwise_distances(pos)
+            assert (d[np.ix_(wave, wave)][np.triu_indices(len(wave), 1)] >= 5.5).all()
+            outside = [k for k in range(6) if k not in wave]
+            assert ((d[np.ix_(outside, wave)] < 4.5).sum(axis=1) <= 1).all()
 
 
 def test_px4s_land_point_is_the_position_moved_on_by_its_braking_distance():
