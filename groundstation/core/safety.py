@@ -44,6 +44,11 @@ fence, in continuous time, provided that
 6. the plan was feasible at the first call (vehicles start apart and inside the fence with room to brake).
    Otherwise the filter steers back toward safety (h recovers at rate gamma) and reports ``feasible=False``.
 
+Speed: a command the filter changes never comes out faster than ``design_speed_mps`` (or the desired command):
+a solution that is faster is scaled down to it along its own direction, and where that leaves a barrier unmet
+``feasible`` is False. Uncapped, two nearly opposite constraints (a vehicle between two landing bodies) were met
+by a 9 m/s escape sideways.
+
 Recovery: a barrier that is already negative (estimate noise, a body that grew, a vehicle that came in too close)
 asks every sample to recover by ``gamma |h|``, divided by that sample's sensitivity ``q`` -- about 0.001-0.005 m per
 m/s in the first samples after PX4's dead time -- so a few centimetres of deficit would ask for tens of m/s. Each
@@ -183,6 +188,7 @@ class SafetyFilter:
         self.other_accel_mps2 = float(other_accel_mps2)
         self.slack_w = float(1.0 / np.sqrt(slack_weight))
         self.recovery_mps = float(recovery_mps)  # most a violated row asks of |u - u_brake| (m/s)
+        self.speed_cap_mps = float(design_speed_mps)  # no command it changes comes out faster (m/s)
         self.max_iterations = int(max_iterations)
         self.max_rows = 2 * n + 32  # working-set cap (NNLS cost grows with the cube of the rows); beyond: infeasible
         d = model.discrete(self.dt_s)
@@ -446,6 +452,10 @@ class SafetyFilter:
             dev = np.abs(u_ext[:n] - ub)
             if not g.screen_violated(dev):
                 break
+        # never faster than the design speed or the wish: the direction stands, the barriers' verdict follows
+        speed = np.abs(u_ext[:n])
+        cap = np.maximum(self.speed_cap_mps, np.abs(u_des))
+        u_ext[:n] *= np.where(speed > cap, cap / np.maximum(speed, 1e-12), 1.0)
         if rows_b:
             nrm, bh, gi, gj = g.arrays()
             w = u_ext[gi] - u_ext[gj]

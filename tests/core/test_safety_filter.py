@@ -275,3 +275,17 @@ def test_static_other_bodies_are_avoided() -> None:
     out = fly(rng, pos0, vel0, lambda p: p + np.array([10.0, 0.0]), np.array([4.0, 4.0]), others=others)
     assert out["others"] >= MIN_SEP
     assert out["sep"] >= MIN_SEP
+
+
+def test_between_two_bodies_it_cannot_clear_it_never_commands_more_than_its_design_speed() -> None:
+    """A hovering vehicle 4.2 m from two bodies on nearly opposite sides, each wanting 4.55 m: no command meets
+    both barriers at once, so the filter says so (infeasible) at no more than its design speed; uncapped, the two
+    nearly opposite constraints were met by a 9 m/s escape sideways (Monte Carlo seed 1 trial 232)."""
+    filt = SafetyFilter(1, FILTER_MODEL, DT, min_separation_m=MIN_SEP, margin_m=1.5, design_speed_mps=4.0)
+    bodies = MovingBodies(np.array([[4.2, 0.0], [-4.15, 0.35]]), np.zeros((2, 2)), np.full(2, 1.55), np.zeros(2))
+    for _ in range(20):
+        out = filt(np.zeros((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)), bodies)
+        assert np.linalg.norm(out.u_ne_mps, axis=1).max() <= 4.0 + 1e-6, out.u_ne_mps
+    assert out.modified.all() and not out.feasible
+    far = filt(np.zeros((1, 2)), np.zeros((1, 2)), np.array([[5.0, 0.0]]), None)  # a wish above it stands
+    assert np.allclose(far.u_ne_mps, [[5.0, 0.0]])
