@@ -29,5 +29,5 @@ steps:
   - formation: {shape: triangle, heading_deg: 90}
   - goto: {waypoints_ne_m: [[20, 2.5]], speed_mps: 2}
   - formation: {shape: line, heading_deg: 0}
-  - hold: 4
+  - hold: 8
   - land

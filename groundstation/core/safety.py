@@ -49,14 +49,15 @@ a solution that is faster is scaled down to it along its own direction, and wher
 ``feasible`` is False. Uncapped, two nearly opposite constraints (a vehicle between two landing bodies) were met
 by a 9 m/s escape sideways.
 
-Recovery: a barrier that is already negative (estimate noise, a body that grew, a vehicle that came in too close)
+Recovery: a barrier that is already negative (estimate noise, a body that grew, vehicles that started too close)
 asks every sample to recover by ``gamma |h|``, divided by that sample's sensitivity ``q`` -- about 0.001-0.005 m per
-m/s in the first samples after PX4's dead time -- so a few centimetres of deficit would ask for tens of m/s. Each
-row asks at most ``recovery_mps`` (default 2 m/s) beyond the brake: faster than a stale body's radius grows
-(1 m/s) and than a landing body's (0.5 m/s), so the filter still gains on them, but not a throw. At the design
-speed (4 m/s, the former cap) a 5 cm deficit threw a vehicle waiting beside a landing one toward the fence (the
-corridor mission, 4 seeds in 8 ended by the geofence failsafe); at 2 m/s that ended, and 120 Monte Carlo trials
-(seed 2) kept 0 breaches, minimum separation p1 2.38 m.
+m/s in the first samples after PX4's dead time -- so a few centimetres of deficit would ask for tens of m/s. So
+each vehicle gives at most ``recovery_mps`` (default 2 m/s) beyond its brake: a row of one vehicle (a body, an
+obstacle, the fence) asks at most that, a pair's row (their relative velocity) twice that. That is faster than a
+stale body's radius grows (1 m/s) and a landing body's (0.5 m/s), and a pair that starts inside its barrier (a row
+3 m apart) separates as at the former cap (the design speed, 4 m/s, for every row); but a vehicle waiting next to
+a landing one is no longer thrown at 4 m/s toward the fence by a 5 cm deficit (the corridor mission: 4 seeds in
+8 ended by the geofence failsafe, 0 of 16 now).
 
 Between samples the distance can dip below the sampled one by at most ``(2 v)^2 s^2 / (8 d) + a s^2 / 4`` (s the
 sample spacing, v ``design_speed_mps``, a the clamp): that is added to every required distance.
@@ -666,7 +667,8 @@ class _Groups:
         req = self.pair_req + self.ext[ii] + self.ext[jj]
         h = dist - req
         h_now = np.minimum(h.min(axis=0), np.abs(self.now[ii] - self.now[jj]) - req)
-        bh = np.minimum(((1 - f.gamma) * h_now - h) * f._inv_q[:, None], f.recovery_mps)
+        # a pair's row bounds the two vehicles' relative velocity: each gives at most recovery_mps
+        bh = np.minimum(((1 - f.gamma) * h_now - h) * f._inv_q[:, None], 2.0 * f.recovery_mps)
         bh = np.where(f._q_ok[:, None], bh, -np.inf)
         bh += (np.conj(nrm) * (self.ub[ii] - self.ub[jj])).real
         self.pair_parts.append((nrm, bh, ii, jj, delta))

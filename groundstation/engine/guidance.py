@@ -54,7 +54,7 @@ class GuidanceOutput:
     vel_ned_mps: np.ndarray
     yaw_deg: np.ndarray
     slots_ne_m: np.ndarray
-    slot_error_m: np.ndarray  # horizontal distance to the slot; NaN where the position is unknown
+    slot_error_m: np.ndarray  # horizontal distance to the slot; NaN where unknown or out of the formation
     sample: ReferenceSample
     safety: SafetyResult | None  # the safety filter's verdict on the vehicles in the formation (None: none flying)
     safety_rows: np.ndarray  # fleet indices of the safety filter's rows
@@ -132,11 +132,16 @@ class Guidance:
         return self._path if self.in_mission else ()
 
     def settled(self) -> bool:
-        """At least ``SETTLE_S`` of reference time since the last formation change finished (or the start)."""
-        ref = self._reference
-        ends = [ref.step_end_s[k] for k, st in enumerate(self._steps) if isinstance(st, FormationStep)]
-        last = max((e for e in ends if e <= self.time_s), default=0.0)
-        return self.time_s >= last + SETTLE_S
+        """No formation change in progress, and at least ``SETTLE_S`` of reference time since the last one
+        finished (or the start). (A change in progress counted as settled once ``SETTLE_S`` had passed since the
+        one before: the slots' transition entered the hover figures.)"""
+        ref, t = self._reference, self.time_s
+        changes = [(ref.step_start_s[k], ref.step_end_s[k]) for k, st in enumerate(self._steps)
+                   if isinstance(st, FormationStep)]  # fmt: skip
+        if any(start <= t < end for start, end in changes):
+            return False
+        last = max((end for _, end in changes if end <= t), default=0.0)
+        return t >= last + SETTLE_S
 
     def step_done(self, index: int) -> bool:
         """Mission time has passed the end of mission step ``index``."""
@@ -341,7 +346,7 @@ class Guidance:
         climb = np.minimum(np.maximum(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS), MAX_CLIMB_MPS)
         vel[:, 2] = np.where(np.isnan(down_m), 0.0, climb)
         offset = pos_ned_m[:, :2] - s.slots_ne_m
-        err = np.sqrt(np.einsum("nk,nk->n", offset, offset))
+        err = np.where(active, np.sqrt(np.einsum("nk,nk->n", offset, offset)), np.nan)  # landing, held: no slot
         yaw = np.full(len(vel), self.heading_deg)
         near = False
         o = self.obstacles_core

@@ -248,8 +248,8 @@ class Lockstep:
         self._truth: list[list[VehicleTruth]] = []  # every physics tick, at most TRUTH_HZ
         # station samples while the formation flies (the guidance stepped since the previous sample): (virtual
         # time, mission time or None outside the mission's reference, slots (n, 2), index of the truth sample)
-        # (t, mission time, slots, truth index, settled, reference speed, step text, believed error)
-        self._samples: list[tuple[float, float | None, np.ndarray, int, bool, float, str, float | None]] = []
+        # (t, mission time, slots, truth index, settled, reference speed, step text, believed error, in formation)
+        self._samples: list[tuple[float, float | None, np.ndarray, int, bool, float, str, float | None, np.ndarray]] = []
         self._last_guidance: object = None
         self._failed: asyncio.Future[None] | None = None
         self._physics: asyncio.TimerHandle | None = None
@@ -363,8 +363,9 @@ class Lockstep:
                 settled, speed = self.station.formation_judgement
                 errors = self.station.slot_errors_m()
                 belief = float(np.nanmax(errors)) if errors is not None and np.isfinite(errors).any() else None
+                in_formation = np.ones(len(slots), bool) if errors is None else np.isfinite(errors)
                 self._samples.append((now - self._t0, mission_s, slots, len(self._t) - 1, settled, speed,
-                                      sample.step_text, belief))  # fmt: skip
+                                      sample.step_text, belief, in_formation))  # fmt: skip
             if self._step_faults:
                 step = self.station.snapshot().mission_step
                 for fault in [f for f in self._step_faults if f.step is not None and f.step in step]:
@@ -428,7 +429,8 @@ class Lockstep:
 
     def _formation_errors(self, ne: np.ndarray) -> tuple[list[float], list[float], dict[str, float], list[float],
                                                           list[float], list[float]]:  # fmt: skip
-        """Truth-to-slot errors (max over the fleet) while in formation: all samples; the settled ones (the station
+        """Truth-to-slot errors (max over the vehicles flying in the formation: not those landing, held or
+        dropped, which the station has no slot for) while in formation: all samples; the settled ones (the station
         says the mission runs, its formation settled after the last change and nothing is being avoided); the
         settled maximum per mission step; the settled ones with the reference moving at >= MOVING_MPS and at rest;
         and the station's own belief (its estimates vs slots) in those at-rest samples."""
@@ -438,10 +440,10 @@ class Lockstep:
         moving: list[float] = []
         hover: list[float] = []
         believed: list[float] = []
-        for _t, _mission_s, slots, k, is_settled, speed, step, belief in self._samples:
-            if slots.shape != ne[k].shape:
+        for _t, _mission_s, slots, k, is_settled, speed, step, belief, in_formation in self._samples:
+            if slots.shape != ne[k].shape or not in_formation.any():
                 continue
-            err = float(np.linalg.norm(ne[k] - slots, axis=1).max())
+            err = float(np.linalg.norm(ne[k] - slots, axis=1)[in_formation].max())
             errors.append(err)
             if not is_settled:
                 continue

@@ -45,10 +45,12 @@ class Sample:
         return np.array([not t.landed and t.altitude_m > 1.0 for t in self.truth])
 
     def formation_error_m(self) -> float | None:
-        """Largest horizontal truth-to-slot distance while flying in formation (None otherwise)."""
-        if not self.snap.formation_active or len(self.snap.slots_ned_m) != len(self.truth):
+        """Largest horizontal truth-to-slot distance of the vehicles flying in the formation (those the station
+        has a slot error for: not landing, held or dropped); None out of formation flight."""
+        in_formation = np.array([v.slot_error_m is not None for v in self.snap.vehicles])
+        if not self.snap.formation_active or len(self.snap.slots_ned_m) != len(self.truth) or not in_formation.any():
             return None
-        return float(np.linalg.norm(self.pos_ne_m - np.array(self.snap.slots_ned_m), axis=1).max())
+        return float(np.linalg.norm(self.pos_ne_m - np.array(self.snap.slots_ned_m), axis=1)[in_formation].max())
 
 
 @dataclass
