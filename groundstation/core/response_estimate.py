@@ -46,6 +46,7 @@ class ResponseEstimator:
         self._samples = np.zeros(n, dtype=int)
         self._prev_v: np.ndarray | None = None
         self._prev_u: np.ndarray | None = None
+        self.updates = 0  # ticks that changed the fit (the estimate is the same between two of them)
 
     def update(self, vel_ne_mps: np.ndarray, cmd_ne_mps: np.ndarray, valid: np.ndarray) -> None:
         """One tick: measured velocity now (n, 2), the command sent this tick (n, 2), which rows are valid (n,)."""
@@ -56,6 +57,9 @@ class ResponseEstimator:
         ok = valid & np.isfinite(v_prev).all(axis=1) & np.isfinite(u_prev).all(axis=1)
         ok &= np.isfinite(vel_ne_mps).all(axis=1)
         ok &= np.linalg.norm(u_prev - v_prev, axis=1) >= self._min_excitation
+        if not ok.any():  # no informative row: the fit stays as it is
+            return
+        self.updates += 1
         for axis in range(2):  # both axes are samples of the same model
             x = np.stack([v_prev[:, axis], u_prev[:, axis]], axis=1)  # (n, 2) regressors
             y = vel_ne_mps[:, axis]

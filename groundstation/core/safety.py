@@ -84,6 +84,7 @@ import scipy.linalg
 import scipy.optimize
 
 from groundstation.core.apf import Obstacles
+from groundstation.core.arrays import nan_to_num
 from groundstation.core.limits import Geofence
 from groundstation.core.vehicle_model import ACC, INT, POS, VEL, DiscreteModel, VehicleModel
 from groundstation.errors import FormationError
@@ -342,8 +343,8 @@ class SafetyFilter:
         meas_v = ok_v & self._init & ~new
         if meas_p.any() or meas_v.any():
             ip = np.where(np.repeat(meas_p, 2), pos.reshape(-1) - z[POS], 0.0)
-            iv = np.where(np.repeat(meas_v, 2), np.nan_to_num(vel.reshape(-1)) - z[VEL], 0.0)
-            z[:4] += self._lp * np.nan_to_num(ip) + self._lv * iv
+            iv = np.where(np.repeat(meas_v, 2), nan_to_num(vel.reshape(-1)) - z[VEL], 0.0)
+            z[:4] += self._lp * nan_to_num(ip) + self._lv * iv
             # the position is measured (GPS-held): the plan starts from it, whatever the model expected (a
             # vehicle that is not yet obeying, in HOLD before OFFBOARD, or one that lost setpoints); its error is
             # what margin_m covers
@@ -380,7 +381,7 @@ class SafetyFilter:
         clearance = groups.min_clearance(delta)
         acc = ac_ref + self._qa[:, None] * (u.reshape(-1) - ub)
         acc_c = np.abs(acc.view(np.complex128)[:, known]) if known.any() else np.zeros(1)
-        modified = np.abs(u_c - np.nan_to_num(u_des.reshape(-1)).view(np.complex128)) > 1e-12
+        modified = np.abs(u_c - nan_to_num(u_des.reshape(-1)).view(np.complex128)) > 1e-12
         return SafetyResult(
             u_ne_mps=u,
             modified=modified | bad_des,
@@ -541,7 +542,7 @@ class _Groups:
         req = np.broadcast_to(breq, (s_count, bc.size))
         if others is not None and len(others.radius_m):
             op = np.asarray(others.pos_ne_m, dtype=float).reshape(-1, 2)
-            ov = np.nan_to_num(np.asarray(others.vel_ne_mps, dtype=float).reshape(-1, 2))
+            ov = nan_to_num(np.asarray(others.vel_ne_mps, dtype=float).reshape(-1, 2))
             orad = np.asarray(others.radius_m, dtype=float).reshape(-1)
             oacc = (np.full(orad.size, f.other_accel_mps2) if others.accel_mps2 is None
                     else np.asarray(others.accel_mps2, dtype=float).reshape(-1))  # fmt: skip

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from groundstation.core.apf import Obstacles
+from groundstation.core.arrays import nan_to_num
 from groundstation.core.control import clamp_norm
 from groundstation.core.formation import SHAPES
 from groundstation.core.frames import GeodeticOrigin
@@ -263,7 +264,7 @@ class Guidance:
         airborne = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5) & ~active
         lands = np.zeros(len(active), dtype=bool) if landing is None else landing & airborne
         ages = np.zeros(len(active)) if age_s is None else np.nan_to_num(age_s, nan=10.0, posinf=10.0)
-        vel_ne = np.where(lands[:, None], 0.0, np.nan_to_num(vel_ned_mps[:, :2]))[airborne]
+        vel_ne = np.where(lands[:, None], 0.0, nan_to_num(vel_ned_mps[:, :2]))[airborne]
         age = ages[airborne]
         carried_s = np.minimum(age, OTHER_EXTRAPOLATE_MAX_S)[:, None]
         stopped_s = (OTHER_STOPPED_AFTER_S + OTHER_STOP_MARGIN_S

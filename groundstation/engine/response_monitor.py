@@ -29,10 +29,14 @@ class ResponseMonitor:
         self.model_lag_s, self.model_gain = model_reference(model, dt_s)
         self._warned = np.zeros(len(ids), dtype=bool)
         self.latest = self._estimator.estimate()  # as of the last update (read by every tick's frame)
+        self._judged = -1  # the estimator's update count the warnings were last judged on
 
     def update(self, vel_ne_mps: np.ndarray, cmd_ne_mps: np.ndarray, valid: np.ndarray) -> list[tuple[int, str]]:
         """One tick; returns (system id, text) of new warnings."""
         self._estimator.update(vel_ne_mps, cmd_ne_mps, valid)
+        if self._estimator.updates == self._judged:  # same estimate, same verdict (the hysteresis is idempotent)
+            return []
+        self._judged = self._estimator.updates
         est = self.latest = self._estimator.estimate()
         ratio = est.lag_s / self.model_lag_s
         off = self._outside(ratio, est.gain, 1.0) & np.isfinite(ratio)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.core.arrays import nan_to_num
 from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
 from groundstation.engine.guidance import Guidance, GuidanceOutput
 from groundstation.engine.response_monitor import ResponseMonitor
@@ -207,4 +208,4 @@ class ControlTick:
             return np.zeros(len(self._ids))
         heights = np.array([np.nan if (t := telemetry.get(i)) is None or t.height_m is None else t.height_m
                             for i in self._ids])  # fmt: skip
-        return np.nan_to_num(pos_ned_m[:, 2] + heights)
+        return nan_to_num(pos_ned_m[:, 2] + heights)
