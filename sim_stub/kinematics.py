@@ -237,6 +237,9 @@ class _Px4Gains(NamedTuple):
     arw: np.ndarray  # (N, 1) tracking anti-windup gain 2 / Kp
     tan_max: np.ndarray  # (N,)
     rate_step: np.ndarray  # (N,) largest tilt change per sub-step, rad
+    rows: np.ndarray  # (N, 1) vehicle index (to pick each one's setpoint in effect)
+    any_px4: bool
+    all_px4: bool
 
 
 _last_gains: tuple[Limits, float, _Px4Gains] | None = None  # the last (limits, dt_s) asked for: a fixed step repeats
@@ -254,7 +257,8 @@ def _px4_gains(limits: Limits, dt_s: float) -> _Px4Gains:
         substeps, h, DEAD_TIME_S - np.arange(substeps) * h, 1.0 - np.exp(-h / ATTITUDE_LAG_S),
         1.0 - np.exp(-h / THRUST_LAG_S), drag_k, (1.0 - drag_k) / DRAG_PER_S,
         (2.0 / np.maximum(limits.vel_p[:, 0], 1e-6))[:, None], np.tan(limits.tilt_max_rad),
-        limits.tilt_rate_max_rps * h)  # fmt: skip
+        limits.tilt_rate_max_rps * h, np.arange(len(limits.px4))[:, None], bool(limits.px4.any()),
+        bool(limits.px4.all()))  # fmt: skip
     _last_gains = (limits, dt_s, gains)
     return gains
 
@@ -267,13 +271,16 @@ def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float, 
     hist, age = state.sp_hist_mps, state.sp_age_s
     changed = (sp_in != hist[:, 0]).any(axis=1) | ~np.isfinite(age[:, 0])
     if changed.any():
-        hist = _where(changed, np.concatenate([sp_in[:, None], hist[:, :-1]], axis=1), hist)
-        age = _where(changed, np.concatenate([np.zeros((n, 1)), age[:, :-1]], axis=1), age)
+        pushed_hist = np.concatenate([sp_in[:, None], hist[:, :-1]], axis=1)
+        pushed_age = np.concatenate([np.zeros((n, 1)), age[:, :-1]], axis=1)
+        every = changed.all()
+        hist = pushed_hist if every else _where(changed, pushed_hist, hist)
+        age = pushed_age if every else _where(changed, pushed_age, age)
     g = _px4_gains(limits, dt_s)
     h, att_k, thr_k, drag_k, drag_gain, arw = g.h, g.att_k, g.thr_k, g.drag_k, g.drag_gain, g.arw
     # the setpoint in effect at each sub-step (n, substeps, 3)
     idx = (age[:, None, :] < g.dead_s[None, :, None]).sum(axis=2)
-    sp = hist[np.arange(n)[:, None], np.minimum(idx, hist.shape[1] - 1)]
+    sp = hist[g.rows, np.minimum(idx, hist.shape[1] - 1)]
     kp, ki, kd = limits.vel_p, limits.vel_i, limits.vel_d
     tan_max, rate_step = g.tan_max, g.rate_step
     f_min, f_max = limits.thrust_min_mps2, limits.thrust_max_mps2
@@ -291,7 +298,7 @@ def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float, 
         cos_sp = 1.0 / np.sqrt(1.0 + tan_sp * tan_sp)
         f_sp = (GRAVITY_MPS2 - a_cmd[:, 2]) / cos_sp
         low, high = f_sp <= f_min, f_sp >= f_max
-        if low.any() or high.any():
+        if (low | high).any():
             # vertical anti-windup at a thrust limit; PX4's tracking anti-windup horizontally
             e[:, 2] *= ~((low & (e[:, 2] >= 0)) | (high & (e[:, 2] <= 0)))
             f_sp = np.minimum(np.maximum(f_sp, f_min), f_max)
@@ -300,7 +307,8 @@ def _px4(state: KinematicState, sp_in: np.ndarray, limits: Limits, dt_s: float, 
         unit = a_xy / norm[:, None]
         e[:, :2] -= arw * (a_xy * (1.0 - np.minimum(produced / norm, 1.0))[:, None])
         integ += ki * e * h
-        integ[:, 2] = np.minimum(np.maximum(integ[:, 2], -GRAVITY_MPS2), GRAVITY_MPS2)
+        integ_z = integ[:, 2]
+        np.minimum(np.maximum(integ_z, -GRAVITY_MPS2, out=integ_z), GRAVITY_MPS2, out=integ_z)
         # Attitude loop (first-order, rate-limited) and rotor lag.
         tilt = tilt + _limit_norm_xy((unit * np.arctan(tan_sp)[:, None] - tilt) * att_k, rate_step)
         thrust = thrust + (f_sp - thrust) * thr_k
@@ -319,7 +327,8 @@ def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> Ki
     target[:, :2] = _limit_norm_xy(target[:, :2], limits.xy_vel_max_mps)
     target[:, 2] = np.minimum(np.maximum(target[:, 2], -limits.z_vel_max_up_mps), limits.z_vel_max_dn_mps)
     px4 = limits.px4
-    any_px4, all_px4 = bool(px4.any()), bool(px4.all())
+    gains = _px4_gains(limits, dt_s)
+    any_px4, all_px4 = gains.any_px4, gains.all_px4
 
     integ, tilt, thrust = state.vel_int_mps2, state.tilt_rad, state.thrust_mps2
     hist, age, shaped_sp = state.sp_hist_mps, state.sp_age_s, state.sp_shaped_mps

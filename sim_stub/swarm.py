@@ -20,12 +20,13 @@ from sim_stub import kinematics, links, px4
 from sim_stub.geo import Geodetic, local_frame, ned_to_geodetic
 from sim_stub.telemetry import Telemetry
 from sim_stub.truth import TruthLog, VehicleTruth
-from sim_stub.vehicle import Report, Vehicle
+from sim_stub.vehicle import Outputs, Report, Vehicle
 from sim_stub.wire import Framer, Outbox, Parser, Signer
 
 log = logging.getLogger("sim_stub")
 
 PX4_HOME = Geodetic(47.397742, 8.545594, 488.0)
+_IDLE_OUTPUTS = Outputs(np.zeros(3), math.nan, False, False)  # a rebooting vehicle's (or a failed controller's)
 FLIGHT_DRAIN_PER_S = 1.0 / 1200.0  # a full battery lasts 20 min in the air
 IDLE_DRAIN_PER_S = 1.0 / 7200.0
 
@@ -403,23 +404,21 @@ class SwarmEngine:
 
     def tick(self, now_s: float, dt_s: float) -> None:
         """One physics step for all vehicles, then telemetry."""
-        n = len(self.vehicles)
-        vel_cmd = np.zeros((n, 3))
-        yaw_cmd = np.full(n, np.nan)
-        motors = np.zeros(n, dtype=bool)
-        shaped = np.zeros(n, dtype=bool)
+        idle = _IDLE_OUTPUTS
+        outs = []
         for i, vehicle in enumerate(self.vehicles):
-            if self._reboot_until[i] is not None:
-                continue
-            try:
-                out = vehicle.control(now_s)
-            except Exception as exc:  # one vehicle's bug must not stop the others  # noqa: BLE001
-                self._log(vehicle.system_id, f"controller error: {exc!r}")
-                continue
-            vel_cmd[i] = out.vel_ned_mps
-            yaw_cmd[i] = out.yaw_rad
-            motors[i] = out.motors_on
-            shaped[i] = out.shaped
+            out = idle
+            if self._reboot_until[i] is None:
+                try:
+                    out = vehicle.control(now_s)
+                except Exception as exc:  # one vehicle's bug must not stop the others  # noqa: BLE001
+                    self._log(vehicle.system_id, f"controller error: {exc!r}")
+                    out = idle
+            outs.append(out)
+        vel_cmd = np.array([out.vel_ned_mps for out in outs], dtype=float).reshape(-1, 3)
+        yaw_cmd = np.array([out.yaw_rad for out in outs], dtype=float)
+        motors = np.array([out.motors_on for out in outs], dtype=bool)
+        shaped = np.array([out.shaped for out in outs], dtype=bool)
         state = self._state
         if self._estimating:
             state = kinematics.advance_estimate(state, self._estimate, dt_s, self._white())
