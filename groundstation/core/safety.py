@@ -223,6 +223,7 @@ class SafetyFilter:
         ok = self._q > 1e-6 * max(float(np.max(np.abs(self._q))), 1e-12)
         self._inv_q = np.where(ok, 1.0 / np.where(ok, self._q, 1.0), 0.0)  # 0: not controllable
         self._q_ok = ok
+        self._q_all_ok = bool(ok.all())
         self.q_max = float(np.max(self._q))
         s = self.sample_spacing_s
         self.intersample_m = float(
@@ -231,6 +232,7 @@ class SafetyFilter:
 
         self._observer_gain(pos_noise_m, vel_noise_mps, accel_noise_mps2)
         self._triu = np.triu(np.ones((n, n), dtype=bool), 1)
+        self._pairs_all = np.nonzero(self._triu)  # (i, j) of every pair
         self.set_limits(obstacles, fence)
         self.reset()
 
@@ -293,6 +295,8 @@ class SafetyFilter:
         self._body_sign = np.concatenate(sign)
         # required distance: obstacles r_c + margin; fence circle R - margin
         self._body_req = self._body_raw + self._body_sign * extra
+        samples = (self._cs.shape[0], self._body_c.size)  # the same at every sample
+        self._body_c_s, self._body_req_s = np.broadcast_to(self._body_c, samples), np.broadcast_to(self._body_req, samples)
 
     def reset(self) -> None:
         """Forget the state estimates (e.g. after a landing)."""
@@ -342,13 +346,14 @@ class SafetyFilter:
         meas_p = ok_p & self._init & ~new
         meas_v = ok_v & self._init & ~new
         if meas_p.any() or meas_v.any():
-            ip = np.where(np.repeat(meas_p, 2), pos.reshape(-1) - z[POS], 0.0)
+            meas_p2 = np.repeat(meas_p, 2)
+            ip = np.where(meas_p2, pos.reshape(-1) - z[POS], 0.0)
             iv = np.where(np.repeat(meas_v, 2), nan_to_num(vel.reshape(-1)) - z[VEL], 0.0)
             z[:4] += self._lp * nan_to_num(ip) + self._lv * iv
             # the position is measured (GPS-held): the plan starts from it, whatever the model expected (a
             # vehicle that is not yet obeying, in HOLD before OFFBOARD, or one that lost setpoints); its error is
             # what margin_m covers
-            z[POS] = np.where(np.repeat(meas_p, 2), pos.reshape(-1), z[POS])
+            z[POS] = np.where(meas_p2, pos.reshape(-1), z[POS])
         self._z = z
         self._age = np.where(ok_p, 0.0, self._age + self.dt_s)
         known = self._init.copy()
@@ -422,6 +427,8 @@ class SafetyFilter:
         for _ in range(3):  # grow the candidate set if the solution moved more than the screening assumed
             fresh = g.activate(dev)
             if fresh is None and iterations:
+                break
+            if fresh is None and not g.any_on():  # nothing can be reached from u_des: it stands as it is
                 break
             nrm, bh, gi, gj = g.arrays()
             in_w = np.zeros(bh.shape, dtype=bool)
@@ -531,15 +538,13 @@ class _Groups:
             rad = 0.5 * np.abs(hi - lo)
             lb = np.abs(centre[:, None] - centre[None, :]) - rad[:, None] - rad[None, :]
             lb -= self.pair_req + ext[:, None] + ext[None, :]
-            mask = f._triu & known[:, None] & known[None, :]
-            self.pi, self.pj = np.nonzero(mask)
+            self.pi, self.pj = f._pairs_all if known.all() else np.nonzero(f._triu & known[:, None] & known[None, :])
             self.pair_lb = lb[self.pi, self.pj]  # lower bound of each pair's barrier
             self.pair_on = np.zeros(self.pi.size, dtype=bool)
         # vehicle-body groups (all of them: few bodies)
         bc, breq, bsign, braw = f._body_c, f._body_req, f._body_sign, f._body_raw
         s_count = pc.shape[0]
-        centres = np.broadcast_to(bc, (s_count, bc.size))
-        req = np.broadcast_to(breq, (s_count, bc.size))
+        centres, req = f._body_c_s, f._body_req_s
         if others is not None and len(others.radius_m):
             op = np.asarray(others.pos_ne_m, dtype=float).reshape(-1, 2)
             ov = nan_to_num(np.asarray(others.vel_ne_mps, dtype=float).reshape(-1, 2))
@@ -563,7 +568,7 @@ class _Groups:
         self.body_centres = centres
         self.body_now = now_c
         self.body_req = req
-        kv = np.flatnonzero(known)
+        kv = self.kv = np.flatnonzero(known)
         m = centres.shape[1]
         parts = []  # (nrm, bh, gi, gj, h_now)
         if m and kv.size:
@@ -574,7 +579,8 @@ class _Groups:
             dnow = now[kv, None] - now_c[None, :]
             h_now = np.minimum(h.min(axis=0), bsign * (np.abs(dnow) - now_req) - ext[kv, None])
             bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], f.recovery_mps)
-            bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
+            if not f._q_all_ok:
+                bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
             bh += (np.conj(nrm) * ub[kv, None]).real
             gi = np.repeat(kv, m)
             parts.append((nrm.reshape(s_count, -1), bh.reshape(s_count, -1), gi, np.full(gi.size, n),
@@ -598,7 +604,8 @@ class _Groups:
             h = proj - off[None] - margin - ext[kv, None]
             h_now = np.minimum(h.min(axis=0), (np.conj(nrm_e) * now[kv, None]).real - off - margin - ext[kv, None])
             bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], f.recovery_mps)
-            bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
+            if not f._q_all_ok:
+                bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
             bh += (np.conj(nrm_e) * ub[kv, None]).real[None]
             nrm_full = np.broadcast_to(nrm_e[None], h.shape)
             gi = np.repeat(kv, e_count)
@@ -608,7 +615,9 @@ class _Groups:
             self.fence_h = (proj, off, nrm_e, kv)
         else:
             self.fence_h = None
-        if parts:
+        if len(parts) == 1:
+            nrm, bh, gi, gj, h_now = parts[0]
+        elif parts:
             nrm = np.hstack([p[0] for p in parts])
             bh = np.hstack([p[1] for p in parts])
             gi = np.concatenate([p[2] for p in parts])
@@ -647,6 +656,10 @@ class _Groups:
             return True
         return None
 
+    def any_on(self) -> bool:
+        """Whether any group is switched on."""
+        return bool(self.pair_parts) or bool(self.single_on.any())
+
     def screen_violated(self, dev: np.ndarray) -> bool:
         if (
             self.pair_lb is not None
@@ -668,7 +681,8 @@ class _Groups:
         h = dist - req
         h_now = np.minimum(h.min(axis=0), np.abs(self.now[ii] - self.now[jj]) - req)
         bh = np.minimum(((1 - f.gamma) * h_now - h) * f._inv_q[:, None], f.recovery_mps)
-        bh = np.where(f._q_ok[:, None], bh, -np.inf)
+        if not f._q_all_ok:
+            bh = np.where(f._q_ok[:, None], bh, -np.inf)
         bh += (np.conj(nrm) * (self.ub[ii] - self.ub[jj])).real
         self.pair_parts.append((nrm, bh, ii, jj, delta))
 
@@ -707,7 +721,7 @@ class _Groups:
 
     def min_clearance(self, delta_u: np.ndarray) -> float:
         q = self.f._q
-        kv = np.flatnonzero(self.known)
+        kv = self.kv
         best = np.inf
         m = self.body_centres.shape[1]
         if m and kv.size:
