@@ -51,7 +51,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.core.apf import Obstacles, repulsion, rotational_force, separation_force
+from groundstation.core.apf import (
+    Obstacles,
+    as_complex,
+    obstacle_weights_c,
+    repulsion,
+    rotational_force,
+    separation_force,
+)
 from groundstation.core.control import ControlParams, clamp_norm
 from groundstation.core.formation import Formation
 from groundstation.errors import FormationError
@@ -199,13 +206,19 @@ class VelocityLaw:
         """(n, 2) velocity from repulsion + rotational force + separation (zero when nothing is near)."""
         p = self.params
         force = np.zeros_like(pos_ne_m)
-        if len(self.obstacles):
+        if len(self.obstacles) and self._obstacle_near(pos_ne_m):
             force += repulsion(pos_ne_m, self.obstacles, p.beta1)
             force += rotational_force(pos_ne_m, slots_ne_m, self.obstacles, p.beta1, p.zeta1, p.eta1,
                                       p.rotation_rule)  # fmt: skip
         if p.separation_enabled and self.n >= 2:
             force += separation_force(pos_ne_m, p.separation_min_m, p.separation_influence_m, p.separation_gain)
         return force * self._avoid_per_force
+
+    def _obstacle_near(self, pos_ne_m: np.ndarray) -> bool:
+        """Whether a repulsion can be nonzero: some vehicle inside an obstacle's influence radius (a nonzero band
+        weight) or a non-finite position. Otherwise both obstacle forces are exactly zero."""
+        _d, _dist, weights = obstacle_weights_c(as_complex(pos_ne_m), self.obstacles)
+        return bool(weights.any()) or not bool(np.isfinite(pos_ne_m).all())
 
     def step(self, pos_ne_m: np.ndarray, vel_ne_mps: np.ndarray, slots_ne_m: np.ndarray,
              slot_vel_ne_mps: np.ndarray, slot_acc_ne_mps2: np.ndarray, dt_s: float) -> np.ndarray:  # fmt: skip
