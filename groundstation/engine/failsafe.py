@@ -28,9 +28,11 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Iterable, Mapping
 from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -120,7 +122,7 @@ class FailsafeMonitor:
         return max(telemetry.link_age_s(now_s), self.frozen_s(telemetry, commanded_mps))
 
     def classify(self, telemetry: VehicleTelemetry | None, now_s: float, commanded_mps: float = 0.0) -> LinkStatus:
-        if telemetry is None or not np.isfinite(telemetry.position_time_s):
+        if telemetry is None or not math.isfinite(telemetry.position_time_s):
             return LinkStatus.NOT_CONNECTED
         if self.frozen_s(telemetry, commanded_mps) > self._limits.stale_after_s:
             return LinkStatus.LOST
@@ -316,7 +318,7 @@ class FailsafeMonitor:
             self.min_separation_now_m = None
             return
         dist = pairwise_distances(pos_ned_m[flying, :2])
-        iu = np.triu_indices(len(flying), 1)
+        iu = _pairs(len(flying))
         self.min_separation_now_m = float(dist[iu].min())
         if formation_active:
             seen = self.min_separation_seen_m
@@ -327,3 +329,12 @@ class FailsafeMonitor:
         for a, b in zip(iu[0][close], iu[1][close], strict=True):
             yield from self._pair_stop(self._ids[flying[a]], self._ids[flying[b]], f"{dist[a, b]:.2f} m apart",
                                        streaming)  # fmt: skip
+
+
+@lru_cache(maxsize=16)
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(n, 1)``, read-only (built once per fleet size)."""
+    iu = np.triu_indices(n, 1)
+    for a in iu:
+        a.flags.writeable = False
+    return iu
