@@ -555,7 +555,9 @@ class Vehicle:
 
     def _towards(self, target: np.ndarray, speed_mps: float) -> np.ndarray:
         """Velocity that brings the vehicle to target (local NED) and stops there."""
-        err = np.nan_to_num(target - self.pos_local_m)  # NaN target axes are not position-controlled
+        err = target - self.pos_local_m
+        if not np.isfinite(err).all():
+            err = np.nan_to_num(err)  # NaN target axes are not position-controlled
         gain_xy, gain_z = self._gains()
         vel = err * np.array([gain_xy, gain_xy, gain_z])
         speed = float(np.linalg.norm(vel[:2]))
