@@ -560,7 +560,8 @@ class Vehicle:
             err = np.nan_to_num(err)  # NaN target axes are not position-controlled
         gain_xy, gain_z = self._gains()
         vel = err * np.array([gain_xy, gain_xy, gain_z])
-        speed = float(np.linalg.norm(vel[:2]))
+        xy = vel[:2]
+        speed = math.sqrt(xy.dot(xy))  # np.linalg.norm's own sum, without its overhead
         if speed > speed_mps:
             vel[:2] *= speed_mps / speed
         return vel
