@@ -111,8 +111,9 @@ def test_demo_completes_in_lockstep_judged_on_truth() -> None:
     assert result.min_separation_m >= demo.limits.min_separation_m
     assert result.min_obstacle_clearance_m > 0.0
     assert result.settled_formation_error_m is not None
-    assert {"formation triangle heading 90 deg", "formation line heading 0 deg"} <= set(
-        result.formation_error_by_step), result.formation_error_by_step  # settled in each change and goto
+    settled_in = set(result.formation_error_by_step)  # settled after each change: in the gotos and the hold
+    assert {"goto (6, 2.5) m NE at 2 m/s", "goto (20, 2.5) m NE at 2 m/s", "hold 8 s"} <= settled_in, settled_in
+    assert not any(step.startswith("formation") for step in settled_in), settled_in  # a transition never is
     assert result.landed_disarmed, result.final_truth
     assert all(t.landed and not t.armed for t in result.final_truth)
     assert result.simulated_s > 40.0 and result.truth_pos_ned_m.shape[1:] == (4, 3)
