@@ -14,9 +14,10 @@ class _Scripted:
     def __init__(self, monitor: ResponseMonitor, ratios: list[float]) -> None:
         self._lags = [r * monitor.model_lag_s for r in ratios]
         self._gain = monitor.model_gain
+        self.updates = 0  # as the estimator's: ticks that changed the fit (here every one)
 
     def update(self, *_: object) -> None:
-        pass
+        self.updates += 1
 
     def estimate(self) -> ResponseEstimate:
         lag = self._lags.pop(0)
