@@ -52,8 +52,10 @@ by a 9 m/s escape sideways.
 Recovery: a barrier that is already negative (estimate noise, a body that grew, vehicles that started too close)
 asks every sample to recover by ``gamma |h|``, divided by that sample's sensitivity ``q`` -- about 0.001-0.005 m per
 m/s in the first samples after PX4's dead time -- so a few centimetres of deficit would ask for tens of m/s. So
-each vehicle gives at most ``recovery_mps`` (default 2 m/s) beyond its brake: a row of one vehicle (a body, an
-obstacle, the fence) asks at most that, a pair's row (their relative velocity) twice that. That is faster than a
+each vehicle gives at most ``recovery_mps`` (default 2 m/s) beyond its brake: a row of one vehicle against an
+obstacle, the fence or a body PX4 holds still (landing, ``accel_mps2`` 0) asks at most that; a pair's row (their
+relative velocity) and a row against a body that may manoeuvre (held, lost: it can close like the other vehicle of
+a pair) twice that. That is faster than a
 stale body's radius grows (1 m/s) and a landing body's (0.5 m/s), and a pair that starts inside its barrier (a row
 3 m apart) separates as at the former cap (the design speed, 4 m/s, for every row); but a vehicle waiting next to
 a landing one is no longer thrown at 4 m/s toward the fence by a 5 cm deficit (the corridor mission: 4 seeds in
@@ -546,6 +548,7 @@ class _Groups:
         bc, breq, bsign, braw = f._body_c, f._body_req, f._body_sign, f._body_raw
         s_count = pc.shape[0]
         centres, req = f._body_c_s, f._body_req_s
+        rec = np.full(bc.size, f.recovery_mps)  # per body: what a violated row asks at most (m/s)
         if others is not None and len(others.radius_m):
             op = np.asarray(others.pos_ne_m, dtype=float).reshape(-1, 2)
             ov = nan_to_num(np.asarray(others.vel_ne_mps, dtype=float).reshape(-1, 2))
@@ -561,6 +564,9 @@ class _Groups:
             req = np.hstack([req, oreq])
             bsign = np.concatenate([bsign, np.ones(orad.size)])
             braw = np.concatenate([braw, orad + f.min_separation_m])
+            # a body that may manoeuvre (held, lost) can close like a vehicle of a pair: the pair's share; one
+            # PX4 holds still (landing, accel 0) is recovered from gently, like an obstacle
+            rec = np.concatenate([rec, np.where(oacc > 0.0, 2.0 * f.recovery_mps, f.recovery_mps)])
             now_c = np.concatenate([bc, oc[0] - (ov[:, 0] + 1j * ov[:, 1]) * f._t[0]])
             now_req = np.concatenate([breq, orad + f.min_separation_m + f.margin_m + f.intersample_m])
         else:
@@ -579,7 +585,7 @@ class _Groups:
             h = bsign * (dist - req[:, None, :]) - ext[kv, None]
             dnow = now[kv, None] - now_c[None, :]
             h_now = np.minimum(h.min(axis=0), bsign * (np.abs(dnow) - now_req) - ext[kv, None])
-            bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], f.recovery_mps)
+            bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], rec)
             if not f._q_all_ok:
                 bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
             bh += (np.conj(nrm) * ub[kv, None]).real
