@@ -3,25 +3,30 @@ ground: the TUI as a client of a real station process and its MAVSDK client agai
 emulator's truth.
 
 After the first landing PX4 (and the emulator) sit in OFFBOARD while disarmed, where arming without setpoints is
-denied: the second mission only flies because the station selects HOLD first. The homes are 1 m and 3 m apart:
-each vehicle takes off and holds the mission altitude above its own home (the default ``altitude_reference``)."""
+denied: the second mission only flies because the station selects HOLD first. The homes are 2 m and 3 m apart:
+each vehicle takes off and holds the mission altitude above its own home (the default ``altitude_reference``).
+Its true height is judged by its median over the hold: one sample also holds the take-off's settling and PX4's
+altitude estimate error (0.26 m RMS about a 0.13 m mean, sim_stub's model of the SITL data), which the station
+cannot see; a station that flew above the origin instead would be 2-3 m off."""
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from groundstation.server.client import StationClient
 from groundstation.tui import GroundStationApp
 from sim_stub.api import Swarm
 from tests.processes import attached
 from tests.tui.test_pilot import ALTITUDE_M, _mission, _until, parked_swarm
 
 SHORT = "[takeoff, {formation: square}, {hold: 3}, land]"  # what matters is the turnaround
-GROUND_ALT_M = (0.0, -1.0, 3.0, 1.0)  # each home's altitude above the first one's
-HEIGHT_TOL_M = 1.0  # true height above its own ground while holding (PX4's EKF altitude wanders ~0.5 m)
+GROUND_ALT_M = (0.0, -2.0, 3.0, 2.0)  # each home's altitude above the first one's
+HEIGHT_TOL_M = 1.0  # true height above its own ground, median over the hold
 
 
 @pytest.fixture
@@ -40,9 +45,18 @@ async def test_pressing_m_twice_flies_the_mission_twice_each_vehicle_above_its_o
                 await _until(lambda: station.check("mission_run") is None, 30, f"{flight} mission can run", station)
                 await pilot.press("m")
                 await _until(lambda: "hold" in station.snapshot().mission_step, 60, f"{flight} holds", station)
-                heights = np.array([t.altitude_m for t in uneven.truth()]) - np.array(GROUND_ALT_M)
+                heights = np.median(await _true_heights_while_holding(uneven, station), axis=0)
                 assert np.abs(heights - ALTITUDE_M).max() < HEIGHT_TOL_M, (flight, heights)
                 down = lambda: all(t.landed and not t.armed for t in uneven.truth())
                 await _until(down, 60, f"the {flight} mission landed and disarmed (truth)", station)
                 await _until(lambda: station.snapshot().mission_state == "done", 10, f"{flight} done", station)
             assert all(t.mode == "OFFBOARD" for t in uneven.truth())  # where PX4 leaves them (see the docstring)
+
+
+async def _true_heights_while_holding(swarm: Swarm, station: StationClient) -> np.ndarray:
+    """(samples, 4) true heights above each vehicle's own ground, every 0.2 s while the mission holds."""
+    samples = []
+    while "hold" in station.snapshot().mission_step:
+        samples.append([t.altitude_m for t in swarm.truth()])
+        await asyncio.sleep(0.2)
+    return np.array(samples) - np.array(GROUND_ALT_M)
