@@ -1,5 +1,10 @@
-"""Flight-test harness: a real Station (real MAVSDK client) against an in-process sim_stub swarm on free
-loopback ports, with a recorder that samples the emulator's ground truth next to the station's snapshot."""
+"""Flight-test harness: a real Station (real MAVSDK client) against a sim_stub swarm in a child process on free
+loopback ports, with a recorder that samples the emulator's ground truth next to the station's snapshot.
+
+The emulator runs in its own process, as the vehicles do in the field: in this one it would share the
+interpreter's lock with the station's control loop (its physics, telemetry and truth log are Python), and a loaded
+machine then starves the loop into the stall watchdog (0.25 s, seen in CI) for a reason no field station has.
+Truth is read over the emulator's control channel, off the event loop."""
 
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ from groundstation.link.mavsdk_fleet import MavsdkFleetLink
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.schema import Mission
-from sim_stub import FaultSpec, Swarm, SwarmConfig, VehicleTruth, free_port_blocks
+from sim_stub import FaultSpec, SwarmConfig, SwarmProcess, VehicleTruth, free_port_blocks
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 SAMPLE_S = 0.1
@@ -72,7 +77,7 @@ class Flight:
             if self.mission.sim.start_offsets_ne_m
             else None
         )
-        self.swarm = Swarm(
+        self.swarm = SwarmProcess(
             SwarmConfig(
                 count=n,
                 gcs_base_port=gcs,
@@ -115,12 +120,13 @@ class Flight:
     async def _record(self) -> None:
         while True:
             snap = self.station.snapshot()
-            truth = await asyncio.to_thread(self.swarm.truth)
+            truth = await self.truth()
             self.samples.append(Sample(time.monotonic(), snap, truth))
             await asyncio.sleep(SAMPLE_S)
 
-    def truth(self) -> list[VehicleTruth]:
-        return self.swarm.truth()
+    async def truth(self) -> list[VehicleTruth]:
+        """The emulator's truth now (fleet order), read off the event loop."""
+        return await asyncio.to_thread(self.swarm.truth)
 
     def truth_log_rows(self) -> list[VehicleTruth]:
         """Every row of the emulator's truth log (after the flight: the log is closed with the swarm)."""
@@ -140,7 +146,7 @@ class Flight:
     async def wait_truth(self, predicate, what: str, timeout_s: float = 10.0) -> list[VehicleTruth]:
         deadline = time.monotonic() + timeout_s
         while True:
-            truth = self.truth()
+            truth = await self.truth()
             if predicate(truth):
                 return truth
             assert time.monotonic() < deadline, f"{what} not seen in {timeout_s} s; truth: {truth}"

@@ -34,7 +34,7 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         await station.takeoff(altitude_m=4.0)
         await station.start_formation()
         assert station.check("formation_start") == "already flying in formation"
-        assert all(t.mode == "OFFBOARD" for t in flight.truth())
+        assert all(t.mode == "OFFBOARD" for t in (await flight.truth()))
         with pytest.raises(CommandRefused, match="hexagon"):
             await station.set_formation("hexagon")
         with pytest.raises(CommandRefused, match="slots 1.0 m apart"):
@@ -62,7 +62,7 @@ async def test_operator_takes_off_flies_switches_formation_stops_and_lands() -> 
         snap = station.snapshot()
         assert snap.formation == "triangle" and snap.spacing_m == pytest.approx(6.0)
         await station.stop_formation()
-        assert all(t.mode == HOLD for t in flight.truth())
+        assert all(t.mode == HOLD for t in (await flight.truth()))
         await station.land()
         await flight.wait_truth(
             lambda tr: all(t.landed and not t.armed for t in tr), "all landed, disarmed", 30.0

@@ -49,7 +49,7 @@ async def test_demo_completes_with_20_percent_loss_and_100_ms_latency_on_every_l
     async with Flight(demo, faults=faults) as flight:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
-        end = flight.truth()
+        end = (await flight.truth())
     assert result.ok, result
     assert flight.min_pair_distance_m() >= demo.limits.min_separation_m
     assert flight.min_obstacle_clearance_m() > 0.0
@@ -60,14 +60,14 @@ async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_retur
     survey = mission("survey-line.yaml")
     async with Flight(survey) as flight:
         await drop_link_on_the_way(flight, 4)
-        dropped_at = np.array(flight.truth()[3].pos_ned_m[:2])
+        dropped_at = np.array((await flight.truth())[3].pos_ned_m[:2])
         assert "dropped from the formation and held, the others go on" in await wait_event(flight, "vehicle 4 stale")
         truth = await flight.wait_truth(lambda tr: tr[3].mode == HOLD, "vehicle 4 in hold (offboard loss)")
         assert all(t.mode == "OFFBOARD" and speed(t) > 1.0 for t in truth[:3]), truth  # the others go on
         flight.swarm.inject(4, "link_up")
         await wait_event(flight, "vehicle 4 link back: commanded to hold")
         result = await flight.station.wait_mission()
-        end = flight.truth()
+        end = (await flight.truth())
     assert result.state == "incomplete" and "vehicle 4 stale" in result.reason, result  # 4 did not fly it all
     assert all(
         t.pos_ned_m[0] < 3.0 and t.pos_ned_m[1] > 3.0 for t in end[:3]
@@ -101,7 +101,7 @@ async def test_a_stalled_control_loop_stops_every_vehicle(tmp_path) -> None:
         await flight.station.run_mission()
         await flight.wait_step("goto")
         await flight.wait_truth(lambda tr: all(speed(t) > 2.5 for t in tr), "cruise speed")
-        stalled_at = flight.truth()[0].time_s  # emulator time
+        stalled_at = (await flight.truth())[0].time_s  # emulator time
         time.sleep(2.0)  # noqa: ASYNC251 -- the stall: blocks the event loop on purpose
         report = await wait_event(flight, "control loop stalled")
         result = await flight.station.wait_mission()
@@ -130,7 +130,7 @@ async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
         await asyncio.sleep(1.5)  # disarm confirmations arrive with the 1 Hz heartbeat
-        end = flight.truth()
+        end = (await flight.truth())
     assert result.state == "failed" and "vehicle 3" in result.reason and "Arming denied" in result.reason, (
         result
     )
@@ -157,7 +157,7 @@ async def test_a_paused_mission_stops_in_place_then_resumes_and_holds_before_the
         )
         here = np.array([t.pos_ned_m[:2] for t in paused])
         await asyncio.sleep(1.0)
-        moved = np.linalg.norm(np.array([t.pos_ned_m[:2] for t in flight.truth()]) - here, axis=1)
+        moved = np.linalg.norm(np.array([t.pos_ned_m[:2] for t in (await flight.truth())]) - here, axis=1)
         assert moved.max() < 1.0, moved  # and stays there (hover wander only)
         await flight.station.resume_mission()
         result = await flight.station.wait_mission()
@@ -180,9 +180,9 @@ async def test_a_follower_on_low_battery_lands_while_the_others_finish() -> None
         )  # under the mission's 20 %, above PX4's own limits
         assert "(< 20 %): landing" in await wait_event(flight, "vehicle 4 battery")
         await flight.wait_truth(lambda tr: tr[3].mode == "AUTO.LAND", "vehicle 4 landing")
-        assert all(t.mode == "OFFBOARD" for t in flight.truth()[:3])
+        assert all(t.mode == "OFFBOARD" for t in (await flight.truth())[:3])
         result = await flight.station.wait_mission()
-        end = flight.truth()
+        end = (await flight.truth())
     assert result.state == "incomplete" and "vehicle 4 battery" in result.reason, result
     assert all(t.landed and not t.armed for t in end), end
     assert end[3].pos_ned_m[1] < -5.0 < min(t.pos_ned_m[1] for t in end[:3])  # 4 came down on the first lane
