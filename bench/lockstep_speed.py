@@ -17,8 +17,8 @@ The total is measured on a run without instrumentation; the parts on a second ru
 goes to the parts they wrap). Each part's figure "x" is simulated seconds per CPU second of that part alone.
 
 Usage: python bench/lockstep_speed.py [MISSION] [--seed S] [--response px4|fast] [--repeats N] [--json]
-Target (issue 8): >= 50x real time for 4 vehicles (the demo: ``missions/demo.yaml``). Measured: ~25x (75.5 s
-simulated in 3.0-3.4 s of CPU on a loaded 2-core machine; physics ~36 %, station tick ~37 %).
+Target (issue 8): >= 50x real time for 4 vehicles (the demo: ``missions/demo.yaml``). Measured: ~20-23x (79.5 s
+simulated in 3.4-3.9 s of CPU on an idle 2-core machine; physics ~37 %, station tick ~37 %).
 """
 
 from __future__ import annotations
