@@ -28,7 +28,7 @@ from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
 from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
 from groundstation.engine.state import Obstacle
 from groundstation.errors import FormationError
-from groundstation.mission.plan import FlightPlan, FormationStep, HoldStep
+from groundstation.mission.plan import FlightPlan, FormationStep, HoldStep, Step
 from groundstation.mission.reference import Reference, ReferenceSample
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
@@ -72,6 +72,7 @@ class Guidance:
         self.mission_reference = Reference.from_plan(plan)
         self._reference = self.mission_reference
         self._steps = plan.steps
+        self._changes: tuple[Reference, tuple[Step, ...], tuple[tuple[float, float], ...]] | None = None
         self.in_mission = True
         self.time_s = 0.0
         self._clock_s = 0.0  # the ticks' own clock (every step advances it; time_s stands still in a hold)
@@ -136,13 +137,23 @@ class Guidance:
         """No formation change in progress, and at least ``SETTLE_S`` of reference time since the last one
         finished (or the start). (A change in progress counted as settled once ``SETTLE_S`` had passed since the
         one before: the slots' transition entered the hover figures.)"""
-        ref, t = self._reference, self.time_s
-        changes = [(ref.step_start_s[k], ref.step_end_s[k]) for k, st in enumerate(self._steps)
-                   if isinstance(st, FormationStep)]  # fmt: skip
+        t = self.time_s
+        changes = self._formation_changes()
         if any(start <= t < end for start, end in changes):
             return False
         last = max((end for _, end in changes if end <= t), default=0.0)
         return t >= last + SETTLE_S
+
+    def _formation_changes(self) -> tuple[tuple[float, float], ...]:
+        """(start, end) reference times (s) of the formation changes of the reference in use; built once per
+        reference (``settled`` asks twice a tick)."""
+        ref, steps = self._reference, self._steps
+        cached = self._changes
+        if cached is None or cached[0] is not ref or cached[1] is not steps:
+            spans = tuple((ref.step_start_s[k], ref.step_end_s[k]) for k, st in enumerate(steps)
+                          if isinstance(st, FormationStep))  # fmt: skip
+            self._changes = cached = (ref, steps, spans)
+        return cached[2]
 
     def step_done(self, index: int) -> bool:
         """Mission time has passed the end of mission step ``index``."""
