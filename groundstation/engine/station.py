@@ -26,6 +26,7 @@ from typing import Any, Self
 import numpy as np
 
 from groundstation.core.limits import landing_waves, px4_land_point_ne
+from groundstation.engine.collector import CollectorHold
 from groundstation.engine.commands import Command, Situation, availability, link_lost
 from groundstation.engine.failsafe import FailsafeAction, FailsafeKind, FailsafeMonitor
 from groundstation.engine.flightlog import FlightLogWriter
@@ -104,6 +105,7 @@ class Station:
             lambda: self._loop.last_tick_end_s, self._on_stall, timeout_s=timeout, clock=clock
         )
         self._watchdog.enabled = False
+        self._collector = CollectorHold()  # held exactly while the watchdog is enabled (see _guard_loop)
         self._tasks: set[asyncio.Task[Any]] = set()
         self._formation_active = False
         self._formation_off_reason = "the formation stopped"
@@ -156,6 +158,7 @@ class Station:
             if self._connected:
                 await self._stop_streaming_into_hold("station closing")
         finally:
+            self._guard_loop(False)
             self._watchdog.close()
             self._loop.stop()
             self._probes_stop.set()
@@ -307,7 +310,7 @@ class Station:
         self._failsafe.reset()
         self._streaming, self._landing = set(self._ids), set()
         self._formation_active = True
-        self._watchdog.enabled = True
+        self._guard_loop(True)
         self._delays.reset()
         self._probes_stop = stop = asyncio.Event()
         self._probes = {t for t in self._probes if not t.done()}
@@ -572,6 +575,7 @@ class Station:
             self.link.setpoint_age_s(i) if i in self._streaming else None for i in self._ids))  # fmt: skip
         if self._log is not None:
             self._log.tick(now, **out.log)
+        self._collector.collect_young()
 
     def _apply_failsafe(self, action: FailsafeAction) -> None:
         """Turn one failsafe decision into an Event, the formation membership it leaves (``membership_after``) and
@@ -597,7 +601,7 @@ class Station:
         if self._formation_active:
             self._formation_off_reason = reason
         self._formation_active = False
-        self._watchdog.enabled = False
+        self._guard_loop(False)
         self._probes_stop.set()  # the probes end by themselves (see link_delay.probe_until)
         streaming, self._streaming = self._streaming | set(), set()
         return streaming
@@ -606,6 +610,15 @@ class Station:
         await self._runner.cancel(reason, state="failed")
         await self._stop_streaming_into_hold(reason)
         await self._hold_all(reason=reason)
+
+    def _guard_loop(self, on: bool) -> None:
+        """While formation setpoints stream: the stall watchdog watches the loop, and full garbage collections
+        (which pause the whole process) wait (:mod:`~groundstation.engine.collector`)."""
+        self._watchdog.enabled = on
+        if on:
+            self._collector.hold()
+        else:
+            self._collector.release()
 
     def _on_stall(self) -> None:
         """Watchdog thread: the loop stopped ticking. Zero velocity and HOLD from this thread; reported later."""
