@@ -4,7 +4,8 @@ Horizontal: the velocity-level formation law (``core.velocity_law``): slot veloc
 feed-forward through the inverse of the vehicle model (the mission's ``vehicle:`` section), PI feedback on the
 measured positions (leaders: their slots; followers: the stress-weighted consensus), APF avoidance as velocities,
 speed-limited and rate-limited to the acceleration limit. Its gains are designed once from the vehicle model
-(``design_gains``). Vertical: a P-loop on down toward the mission altitude above each vehicle's altitude zero
+(``design_gains``). Vertical: a PI loop (``core.altitude``) on down toward the mission altitude above each vehicle's
+altitude zero
 (``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``). Yaw: the
 formation heading.
 
@@ -18,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core.altitude import AltitudeHold
 from groundstation.core.apf import Obstacles
 from groundstation.core.arrays import nan_to_num
 from groundstation.core.control import clamp_norm
@@ -44,8 +46,6 @@ OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last veloci
 # step of a wider body (which pushed them at 2.8 m/s)
 LAND_DRIFT_GROWTH_MPS = 0.5
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
-ALTITUDE_GAIN_PER_S = 1.0  # down-velocity per metre of altitude error
-MAX_CLIMB_MPS = 1.5
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,7 @@ class Guidance:
         self._landing_from_ne_m = np.full((len(plan.fleet), 2), np.nan)  # and its land point (common NE frame)
         self._sample = self._reference.at(0.0)
         self._vel_cmd_ne: np.ndarray | None = None  # last horizontal command (rate limit)
+        self._altitude = AltitudeHold(len(plan.fleet))
         self._blend = VelocityBlend(len(plan.fleet))  # the velocity the law feeds back
         self._law: VelocityLaw | None = None  # of the formation in force, the obstacles and the params
         self.vehicle_model = plan.vehicle_model
@@ -164,8 +165,9 @@ class Guidance:
     def begin(self, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, *, mission: bool) -> None:
         """Formation starts: follow the mission reference from its current time, or hold the formation in force
         around the fleet's current centroid. The commanded velocity starts from the measured one; the law's
-        integral and feed-forward states start from zero."""
+        integral and feed-forward states start from zero, as does the altitude loop's integral."""
         self._vel_cmd_ne = np.nan_to_num(vel_ned_mps[:, :2])
+        self._altitude.reset()
         self._safety = None
         self._blend = VelocityBlend(len(self.plan.fleet))
         if self._law is not None:
@@ -354,9 +356,7 @@ class Guidance:
         alt_err_m = self.altitude_base_down_m - self.plan.altitude_m - down_m
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = cmd_ne
-        # down-velocity toward the mission altitude; none where the altitude is unknown
-        climb = np.minimum(np.maximum(ALTITUDE_GAIN_PER_S * alt_err_m, -MAX_CLIMB_MPS), MAX_CLIMB_MPS)
-        vel[:, 2] = np.where(np.isnan(down_m), 0.0, climb)
+        vel[:, 2] = self._altitude.step(alt_err_m, dt_s, active)  # none where the altitude is unknown
         offset = pos_ned_m[:, :2] - s.slots_ne_m
         err = np.where(active, np.sqrt(np.einsum("nk,nk->n", offset, offset)), np.nan)  # landing, held: no slot
         yaw = np.full(len(vel), self.heading_deg)

@@ -2,12 +2,14 @@
 ground: the TUI as a client of a real station process and its MAVSDK client against sim_stub, judged on the
 emulator's truth.
 
-After the first landing PX4 (and the emulator) sit in OFFBOARD while disarmed, where arming without setpoints is
-denied: the second mission only flies because the station selects HOLD first. The homes are 2 m and 3 m apart:
-each vehicle takes off and holds the mission altitude above its own home (the default ``altitude_reference``).
-Its true height is judged by its median over the hold: one sample also holds the take-off's settling and PX4's
-altitude estimate error (0.26 m RMS about a 0.13 m mean, sim_stub's model of the SITL data), which the station
-cannot see; a station that flew above the origin instead would be 2-3 m off."""
+After the first landing PX4 (and the emulator) sit in OFFBOARD while disarmed, where arming without setpoints
+is denied: the second mission only flies because the station selects HOLD first. The homes lie 4 m below to 5
+m above the first one: each vehicle takes off and holds the mission altitude above its own home (the default
+``altitude_reference``); a station that flew above the origin instead would put three of them 3-5 m off. Its
+true height is judged by its median over the hold, within 2 m: that median also holds PX4's altitude estimate
+error, which no ground station sees (sim_stub's model of the SITL data; in lockstep runs of this mission, 40
+seeds x 2 flights x 4 vehicles: 0.33 m RMS, largest 1.28 m, while the heights the station believed were 0.08 m
+RMS off)."""
 
 from __future__ import annotations
 
@@ -25,8 +27,8 @@ from tests.processes import attached
 from tests.tui.test_pilot import ALTITUDE_M, _mission, _until, parked_swarm
 
 SHORT = "[takeoff, {formation: square}, {hold: 3}, land]"  # what matters is the turnaround
-GROUND_ALT_M = (0.0, -2.0, 3.0, 2.0)  # each home's altitude above the first one's
-HEIGHT_TOL_M = 1.0  # true height above its own ground, median over the hold
+GROUND_ALT_M = (0.0, -4.0, 5.0, 3.0)  # each home's altitude above the first one's
+HEIGHT_TOL_M = 2.0  # true height above its own ground, median over the hold
 
 
 @pytest.fixture
