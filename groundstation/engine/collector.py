@@ -4,7 +4,8 @@ A full (generation 2) collection scans every object of the process and holds the
 station's event loop, its watchdog thread and MAVSDK's callbacks all wait. Measured in the test suite (one worker
 process with the TUI or pytest loaded, 130-300 k objects, three such workers on 2 cores): 65-185 ms per full
 collection, one of which, with the machine's own scheduling delay, stalled the loop 0.21 s and tripped the 0.2 s
-watchdog mid-flight. An idle laptop takes a third of that, which is still a missed tick or two.
+watchdog mid-flight. Idle, the same 2-core machine takes 27 ms (median; 40 ms at most) for 250 k objects: a 20 Hz
+tick late by half a period, at no time the station chose.
 
 So while :meth:`CollectorHold.hold` is in force (the station holds it exactly while the watchdog watches the formation
 loop), automatic collection is off and :meth:`CollectorHold.collect_young` -- called by the loop after each tick --
