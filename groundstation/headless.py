@@ -13,6 +13,7 @@ import asyncio
 import json
 import os
 import random
+import re
 import select
 import signal
 import socket
@@ -38,6 +39,7 @@ SIM_READY_TIMEOUT_S = 30.0
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 QUIET_CHECK_S = 1.2  # listen this long on the mission's ports before starting an emulator there
 PORT_RANGE = (20000, 32000)  # below Linux's ephemeral range
+SIM_PORTS_ENV = "GROUNDSTATION_SIM_PORTS"  # "LOW-HIGH": where --sim draws its free ports instead of PORT_RANGE
 
 
 def with_gcs_ports(mission: Mission, gcs_base_port: int) -> Mission:
@@ -67,11 +69,26 @@ def _ports_free(ports: list[int], *, quiet_s: float = 0.0) -> bool:
     return True
 
 
+def sim_port_range() -> tuple[int, int]:
+    """(low, high) of the ports ``--sim`` draws from: ``GROUNDSTATION_SIM_PORTS`` or ``PORT_RANGE``. Processes that
+    start emulators at once (test workers) each get a range of their own: a block found free may stay unbound
+    for a while, and another process would find it free too."""
+    text = os.environ.get(SIM_PORTS_ENV, "").strip()
+    if not text:
+        return PORT_RANGE
+    match = re.fullmatch(r"(\d+)-(\d+)", text)
+    if match is None or not 1024 <= int(match[1]) < int(match[2]) <= 65536:
+        raise GroundStationError(f"{SIM_PORTS_ENV}={text!r}: expected LOW-HIGH within 1024-65536, e.g. 20000-24000")
+    return int(match[1]), int(match[2])
+
+
 def free_udp_block(n: int, *, avoid: set[int] = frozenset()) -> int:  # type: ignore[assignment]
-    """First port of ``n`` consecutive free UDP ports on 127.0.0.1 (none of them in ``avoid``)."""
+    """First port of ``n`` consecutive free UDP ports on 127.0.0.1 (none of them in ``avoid``), drawn from
+    :func:`sim_port_range`."""
     rng = random.Random()
+    low, high = sim_port_range()
     for _ in range(200):
-        base = rng.randrange(PORT_RANGE[0], PORT_RANGE[1] - n)
+        base = rng.randrange(low, high - n)
         block = list(range(base, base + n))
         if not avoid.intersection(block) and _ports_free(block, quiet_s=0.05):
             return base

@@ -3,7 +3,10 @@
 real-time flights on the other workers keep their cores: on 2 cores a lockstep test beside a flight could starve
 its control loop into the stall watchdog (4 missed 50 ms periods). The priority only orders who waits for the CPU
 (virtual-time results do not depend on it); without root a worker could not get its priority back, so none is
-lowered."""
+lowered.
+
+Each xdist worker, and every process it starts, draws free UDP ports from its own slice of the range (see
+``_own_port_range``)."""
 
 from __future__ import annotations
 
@@ -13,10 +16,31 @@ from pathlib import Path
 
 import pytest
 
+from groundstation.headless import SIM_PORTS_ENV
+from sim_stub.ports import DEFAULT_RANGE, RANGE_ENV
+
 HERE = Path(__file__).resolve().parent
 CPU_BOUND = {"sim/test_lockstep.py", "sim/test_px4_formation.py", "core/test_safety_filter.py",
              "mission/test_fuzz.py", "engine/test_engine_on_fake_link.py"}  # fmt: skip
 CPU_BOUND_NICE = 10
+
+
+def _own_port_range() -> None:
+    """This xdist worker's slice of the free-port range, for sim_stub's picker and ``fly --sim``'s (its children
+    inherit it). A block found free may stay unbound for minutes -- a module's emulator sends to ground ports that
+    a station binds only during each test -- and another worker found it free too and bound it (CI: five tests of
+    tests/link/test_fleet.py, "UDP port 31373 ... is already in use by another program")."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    if not worker.startswith("gw"):
+        return
+    count = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    index = int(worker[2:]) % count  # a replaced worker gets a new id
+    low, high = DEFAULT_RANGE
+    width = (high - low) // count
+    os.environ[RANGE_ENV] = os.environ[SIM_PORTS_ENV] = f"{low + index * width}-{low + (index + 1) * width}"
+
+
+_own_port_range()
 
 
 def _cpu_bound(item: pytest.Item) -> bool:
