@@ -5,9 +5,8 @@ feed-forward through the inverse of the vehicle model (the mission's ``vehicle:`
 measured positions (leaders: their slots; followers: the stress-weighted consensus), APF avoidance as velocities,
 speed-limited and rate-limited to the acceleration limit. Its gains are designed once from the vehicle model
 (``design_gains``). Vertical: a PI loop (``core.altitude``) on down toward the mission altitude above each vehicle's
-altitude zero
-(``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``). Yaw: the
-formation heading.
+altitude zero (``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``).
+Yaw: the formation heading.
 
 Two references: the mission's (mission time advances only while the mission runs), or a manual one built through
 the same generator when the operator starts a formation or switches shape outside a mission.

@@ -37,6 +37,7 @@ def test_a_flight_that_grows_the_heap_runs_no_full_collection_yet_reclaims_young
         await in_the_air(station)
         await station.start_formation()
         streaming[0] = station.snapshot().formation_active
+        assert streaming[0], "the formation did not start"
         kept: list[list[int]] = []
         for k in range(30):  # 3 s of flight
             kept.extend([i] for i in range(GROWTH))
@@ -55,6 +56,7 @@ def test_a_flight_that_grows_the_heap_runs_no_full_collection_yet_reclaims_young
         (enabled_in_flight, reclaimed_in_flight, enabled_after), _, _ = fly(scenario)
     finally:
         gc.callbacks.remove(watch)
-    assert True not in full_collections, full_collections
+    while_streaming = sum(full_collections)  # each entry: did setpoints stream during that full collection
+    assert while_streaming == 0, full_collections
     assert not enabled_in_flight and enabled_after and gc.isenabled()
     assert reclaimed_in_flight >= 25, reclaimed  # the last ones may still be young when the formation stops

@@ -29,7 +29,7 @@ async def test_demo_flies_to_the_end_safely_and_keeps_formation(tmp_path) -> Non
     async with Flight(demo, log_path=tmp_path / "demo.jsonl") as flight:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.ok, result
     assert result.steps_done == len(demo.steps)
     assert flight.min_pair_distance_m() >= demo.limits.min_separation_m

@@ -85,7 +85,7 @@ async def test_a_leader_that_leaves_offboard_by_itself_makes_all_hold_and_land_r
         await flight.close_station()  # as `fly` exits
         flight.swarm.inject(1, "packet_loss", up_pct=0)
         code = await recover(flight.mission, "land", err=io.StringIO())
-        end = (await flight.truth())
+        end = await flight.truth()
     assert "PX4's failsafe" in text and "switched it to HOLD" in text, text
     assert not result.ok and result.state == "failed" and "vehicle 1 left OFFBOARD" in result.reason, result
     assert all(not t.landed for t in truth)
@@ -111,7 +111,7 @@ async def test_a_leader_landing_on_low_battery_keeps_landing_while_the_others_ho
         landing = modes[modes.index("OFFBOARD"):]  # from the formation on: OFFBOARD, then AUTO.LAND to the ground
         landing = landing[[m != "OFFBOARD" for m in landing].index(True):]
         fleet = await flight.station.secure_fleet()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert not result.ok and "leader 3" in result.reason, result
     assert set(landing) == {LAND}, landing  # never held
     assert not any(t.landed for k, t in enumerate(truth) if k != 2)
@@ -127,7 +127,7 @@ async def test_a_link_too_slow_for_the_safety_prediction_refuses_formation_fligh
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
         fleet = await flight.station.secure_fleet()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.state == "failed" and "link delay is" in result.reason and "formation flight refused" in result.reason
     assert all(d > 0.2 for d in flight.station.link_delay_s.values()), flight.station.link_delay_s
     assert flight.min_pair_distance_m() >= m.limits.min_separation_m
@@ -163,7 +163,7 @@ async def test_a_follower_that_lands_itself_on_gps_loss_does_not_strand_the_othe
         await asyncio.sleep(0.5)
         flight.swarm.inject(4, "gps_loss")
         result = await flight.station.wait_mission()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.state == "incomplete" and "vehicle 4" in result.reason, result
     assert all(t.landed and not t.armed for t in end), end
     assert flight.min_pair_distance_m() >= m.limits.min_separation_m

@@ -49,7 +49,7 @@ async def test_demo_completes_with_20_percent_loss_and_100_ms_latency_on_every_l
     async with Flight(demo, faults=faults) as flight:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.ok, result
     assert flight.min_pair_distance_m() >= demo.limits.min_separation_m
     assert flight.min_obstacle_clearance_m() > 0.0
@@ -67,7 +67,7 @@ async def test_a_follower_whose_link_drops_is_left_behind_and_held_when_it_retur
         flight.swarm.inject(4, "link_up")
         await wait_event(flight, "vehicle 4 link back: commanded to hold")
         result = await flight.station.wait_mission()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.state == "incomplete" and "vehicle 4 stale" in result.reason, result  # 4 did not fly it all
     assert all(
         t.pos_ned_m[0] < 3.0 and t.pos_ned_m[1] > 3.0 for t in end[:3]
@@ -130,7 +130,7 @@ async def test_a_refused_arm_aborts_cleanly_with_the_vehicles_reason() -> None:
         await flight.station.run_mission()
         result = await flight.station.wait_mission()
         await asyncio.sleep(1.5)  # disarm confirmations arrive with the 1 Hz heartbeat
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.state == "failed" and "vehicle 3" in result.reason and "Arming denied" in result.reason, (
         result
     )
@@ -182,7 +182,7 @@ async def test_a_follower_on_low_battery_lands_while_the_others_finish() -> None
         await flight.wait_truth(lambda tr: tr[3].mode == "AUTO.LAND", "vehicle 4 landing")
         assert all(t.mode == "OFFBOARD" for t in (await flight.truth())[:3])
         result = await flight.station.wait_mission()
-        end = (await flight.truth())
+        end = await flight.truth()
     assert result.state == "incomplete" and "vehicle 4 battery" in result.reason, result
     assert all(t.landed and not t.armed for t in end), end
     assert end[3].pos_ned_m[1] < -5.0 < min(t.pos_ned_m[1] for t in end[:3])  # 4 came down on the first lane
