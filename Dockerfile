@@ -5,5 +5,5 @@ COPY pyproject.toml README.md ./
 COPY groundstation ./groundstation
 COPY sim_stub ./sim_stub
 COPY missions ./missions
-RUN pip install --no-cache-dir .
+RUN pip install --no-cache-dir . && python -c "from sim_stub.kinematics import compile_kernels; compile_kernels()"
 CMD ["groundstation", "fly", "missions/demo.yaml", "--sim"]

@@ -4,8 +4,10 @@ and each vehicle's local NED frame (origin at its boot position, as PX4's EKF or
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import pymap3d
 
@@ -43,13 +45,25 @@ def ned_to_geodetic(pos_ned_m: np.ndarray, ref: Geodetic) -> tuple[np.ndarray, n
     Closed form (NED -> ECEF, then Bowring's formula): agrees with pymap3d.ned2geodetic to well under a
     millimetre near the ground, at a fraction of its cost (this runs every physics tick for every vehicle)."""
     origin, basis = _ned_basis(ref)
-    x, y, z = (origin[:, None] + basis @ pos_ned_m.T)
-    p = np.hypot(x, y)
-    theta = np.arctan2(z * _A, p * _B)
-    lat = np.arctan2(z + _EP2 * _B * np.sin(theta) ** 3, p - _E2 * _A * np.cos(theta) ** 3)
-    sin_lat = np.sin(lat)
-    alt = p * np.cos(lat) + z * sin_lat - _A * np.sqrt(1 - _E2 * sin_lat * sin_lat)
-    return np.degrees(lat), np.degrees(np.arctan2(y, x)), alt
+    return _ned_to_geodetic(np.ascontiguousarray(pos_ned_m, dtype=float), origin, basis)
+
+
+@numba.njit(cache=True)
+def _ned_to_geodetic(pos, origin, basis):
+    """ned_to_geodetic's rows, one at a time (compiled by numba)."""
+    n = pos.shape[0]
+    lat, lon, alt = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        x = origin[0] + basis[0, 0] * pos[i, 0] + basis[0, 1] * pos[i, 1] + basis[0, 2] * pos[i, 2]
+        y = origin[1] + basis[1, 0] * pos[i, 0] + basis[1, 1] * pos[i, 1] + basis[1, 2] * pos[i, 2]
+        z = origin[2] + basis[2, 0] * pos[i, 0] + basis[2, 1] * pos[i, 1] + basis[2, 2] * pos[i, 2]
+        p = math.hypot(x, y)
+        theta = math.atan2(z * _A, p * _B)
+        phi = math.atan2(z + _EP2 * _B * math.sin(theta) ** 3, p - _E2 * _A * math.cos(theta) ** 3)
+        sin_lat = math.sin(phi)
+        alt[i] = p * math.cos(phi) + z * sin_lat - _A * math.sqrt(1 - _E2 * sin_lat * sin_lat)
+        lat[i], lon[i] = math.degrees(phi), math.degrees(math.atan2(y, x))
+    return lat, lon, alt
 
 
 def geodetic_to_ned(point: Geodetic, ref: Geodetic) -> np.ndarray:

@@ -166,6 +166,7 @@ class SwarmEngine:
         start = config.start_ned_m()
         self._ground_down_m = start[:, 2].copy()
         self.responses = config.responses()
+        kinematics.compile_kernels()
         # The setpoint history spans the px4 loop's dead time with one new setpoint per tick, with margin.
         slots = max(kinematics.DELAY_SLOTS, math.ceil(2 * kinematics.DEAD_TIME_S * config.physics_hz) + 2)
         self._state = kinematics.KinematicState.at_rest(start, delay_slots=slots)

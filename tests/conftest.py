@@ -6,7 +6,11 @@ its control loop into the stall watchdog (4 missed 50 ms periods). The priority 
 lowered.
 
 Each xdist worker, and every process it starts, draws free UDP ports from its own slice of the range (see
-``_own_port_range``)."""
+``_own_port_range``).
+
+The emulator's numba kernels are compiled once, in the controlling process before any worker starts
+(``pytest_configure``): the workers and every emulator process then load them from numba's on-disk cache instead
+of each compiling them (~6 s of CPU) at the same moment."""
 
 from __future__ import annotations
 
@@ -14,9 +18,12 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from groundstation.headless import SIM_PORTS_ENV
+from sim_stub.geo import Geodetic, ned_to_geodetic
+from sim_stub.kinematics import compile_kernels
 from sim_stub.ports import DEFAULT_RANGE, RANGE_ENV
 
 HERE = Path(__file__).resolve().parent
@@ -41,6 +48,12 @@ def _own_port_range() -> None:
 
 
 _own_port_range()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if not hasattr(config, "workerinput"):  # the controlling process (or a run without xdist)
+        compile_kernels()
+        ned_to_geodetic(np.zeros((1, 3)), Geodetic(0.0, 0.0, 0.0))
 
 
 def _cpu_bound(item: pytest.Item) -> bool:

@@ -57,7 +57,8 @@ def hovering(vel_ned_mps: np.ndarray, altitude_m: float = 10.0) -> k.KinematicSt
     v = np.array(vel_ned_mps, dtype=float).reshape(-1, 3)
     state = k.KinematicState.at_rest(np.tile([0.0, 0.0, -altitude_m], (len(v), 1)), on_ground=False)
     accel = k.DRAG_PER_S * v  # the thrust balances the drag
-    tilt = k._tilt_of_accel(accel[:, :2])
+    norm = np.maximum(np.hypot(accel[:, 0], accel[:, 1]), 1e-9)
+    tilt = accel[:, :2] * (np.arctan2(norm, k.GRAVITY_MPS2) / norm)[:, None]  # level flight at that acceleration
     thrust = (k.GRAVITY_MPS2 - accel[:, 2]) / np.cos(np.hypot(tilt[:, 0], tilt[:, 1]))
     return state._replace(vel_ned_mps=v, vel_int_mps2=accel.copy(), tilt_rad=tilt, thrust_mps2=thrust)
 
