@@ -17,8 +17,9 @@ The total is measured on a run without instrumentation; the parts on a second ru
 goes to the parts they wrap). Each part's figure "x" is simulated seconds per CPU second of that part alone.
 
 Usage: python bench/lockstep_speed.py [MISSION] [--seed S] [--response px4|fast] [--repeats N] [--json]
-Target (issue 8): >= 50x real time for 4 vehicles (the demo: ``missions/demo.yaml``). Measured: ~20-23x (79.5 s
-simulated in 3.4-3.9 s of CPU on an idle 2-core machine; physics ~37 %, station tick ~37 %).
+Target (issue 8): >= 50x real time for 4 vehicles (the demo: ``missions/demo.yaml``). Measured: ~30x (79.5 s
+simulated in 2.45-2.7 s of CPU on an idle 2-core machine; station tick ~53 %, physics ~15 %, the rest ~16 %),
+20-23x before the emulator's physics were compiled (numba).
 """
 
 from __future__ import annotations

@@ -24,6 +24,21 @@ Per vehicle i, with slot p*_i (the affine image of the nominal), slot velocity v
   feed-forward's model alone (a vehicle 60 % slower than the model keeps ~50 deg of margin). The integral
   (anti-windup: frozen while the command saturates, clamped to ``integral_limit_mps``) removes the slowly varying
   estimate bias of PX4's velocity (0.1-0.3 m/s) and model errors.
+- **Drift compensation.** PX4 flies its *estimated* velocity: the vehicle really moves at ``v_ekf + d``, where
+  d, the EKF velocity's error, varies slowly (0.13-0.29 m/s RMS over seconds in the SITL data) and PX4 cannot see
+  it. The station can: the EKF position is held to GPS, so its rate shows the true velocity at low frequencies,
+  and ``VelocityBlend.drift_ne_mps`` (the blended velocity minus the EKF velocity: a first-order filter at
+  ``BLEND_RAD_S`` of EKF position rate minus EKF velocity) estimates d. Replayed through the blend, PX4's SITL
+  recording (steps.csv) gives an estimate that correlates 0.95-0.96 with SIH's true ``v - v_ekf``
+  (``tests/core/test_velocity_law.py``). The law compensates it like a reference: the EKF velocity PX4 is asked
+  to fly is ``v* - d``, so the feed-forward inverts PX4's response for ``v* - d`` and ``a* - d'``, with d' the
+  drift's rate filtered at the design crossover (beyond it PX4's lag leaves nothing to compensate, only noise to
+  amplify), and d clamped at ``drift_limit_mps`` (0.5 m/s, ~2x the data's largest RMS: an EKF reset or a GPS
+  jump is not chased). d does not depend on the commands (PX4's position and velocity estimates respond to them
+  alike), so the compensation does not change the loop or its margins. Against the emulator's model of those
+  errors (``bench/error_budget.py``, the demo, 8 seeds) it took the settled error p95 by truth from 0.75 to 0.57
+  m moving (median) and from 0.70 to 0.52 m hovering, and the station's own hover error from 0.42 to 0.30 m; the
+  position-estimate error alone leaves a floor of 0.52 m.
 - **Avoidance**: the APF repulsion, rotational force and vehicle separation of ``apf`` (forces per unit mass) enter
   as velocities ``F / (m c_d)`` -- the overdamped limit of eq. (13) with the paper's velocity gain ``kv`` as the
   damping c_d. The hard guarantee is not theirs: the predictive safety filter (``safety``) has the last word.
@@ -74,6 +89,7 @@ class VelocityGains:
     derivative_s: float  # velocity error weight T_d: u_fb = k (e + T_d e_v + w_i integral(e)) (s)
     w_int_per_s: float  # integral corner: u_fb = k (e + w_i integral(e)) (1/s)
     integral_limit_mps: float  # |k w_i integral(e)| never exceeds this (m/s)
+    drift_limit_mps: float  # the EKF velocity drift compensated is clamped to this norm (m/s)
     ff_accel_s: float  # reference acceleration feed-forward t_a + L (s)
     tail_rate_per_s: float  # Ki / Kp: decay rate of the drag-compensation filter z (1/s)
     tail_gain_s: float  # (c - t_a Ki) / Kp: input gain of z (dimensionless per 1/s: z' = ... + gain a*)
@@ -95,6 +111,7 @@ def design_gains(
     phase_margin_deg: float = 55.0,
     derivative_s: float = 0.5,
     integral_limit_mps: float = 1.0,
+    drift_limit_mps: float = 0.5,
 ) -> VelocityGains:
     """Position-loop gains for a vehicle whose velocity response is ``response`` (see the module docstring).
 
@@ -123,6 +140,7 @@ def design_gains(
         derivative_s=derivative_s,
         w_int_per_s=ratio * w_c,
         integral_limit_mps=integral_limit_mps,
+        drift_limit_mps=drift_limit_mps,
         ff_accel_s=t_a + preview_s,
         tail_rate_per_s=vel_i_acc / vel_p_acc,
         tail_gain_s=(drag_per_s - t_a * vel_i_acc) / vel_p_acc,
@@ -171,6 +189,13 @@ class VelocityBlend:
         self._p, self._vm = pos_ne_m.copy(), vel_ne_mps.copy()
         return self._v.copy()
 
+    @property
+    def drift_ne_mps(self) -> np.ndarray:
+        """(n, 2) the blended velocity minus the last measured (EKF) velocity, m/s: the estimate of how fast the
+        vehicle moves beyond what its EKF says (0 where unknown)."""
+        drift = self._v - self._vm
+        return np.where(np.isfinite(drift), drift, 0.0)
+
 
 class VelocityLaw:
     """The law for one (formation, obstacles, params, gains); holds the integral and feed-forward states.
@@ -192,11 +217,14 @@ class VelocityLaw:
     def reset(self) -> None:
         self._integral = np.zeros((self.n, 2))  # integral of e (m s)
         self._tail = np.zeros((self.n, 2))  # drag-compensation filter z (m/s)
+        self._drift = np.zeros((self.n, 2))  # last compensated EKF velocity drift d (m/s)
+        self._drift_rate = np.zeros((self.n, 2))  # its rate, filtered at the crossover (m/s^2)
 
     def carry_from(self, other: VelocityLaw) -> None:
-        """Keep the integral and feed-forward states across a change of formation (same vehicles)."""
+        """Keep the integral, feed-forward and drift states across a change of formation (same vehicles)."""
         if other.n == self.n:
             self._integral, self._tail = other._integral.copy(), other._tail.copy()
+            self._drift, self._drift_rate = other._drift.copy(), other._drift_rate.copy()
 
     def error_m(self, pos_ne_m: np.ndarray, slots_ne_m: np.ndarray) -> np.ndarray:
         """(n, 2) the law's error e (leaders: slot error, followers: stress-weighted consensus), metres."""
@@ -221,18 +249,28 @@ class VelocityLaw:
         return bool(weights.any()) or not bool(np.isfinite(pos_ne_m).all())
 
     def step(self, pos_ne_m: np.ndarray, vel_ne_mps: np.ndarray, slots_ne_m: np.ndarray,
-             slot_vel_ne_mps: np.ndarray, slot_acc_ne_mps2: np.ndarray, dt_s: float) -> np.ndarray:  # fmt: skip
+             slot_vel_ne_mps: np.ndarray, slot_acc_ne_mps2: np.ndarray, dt_s: float,
+             drift_ne_mps: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
         """(n, 2) velocity commands (m/s) from measured positions and velocities (a NaN velocity row: no
-        velocity feedback for it) and the slots' position/velocity/acceleration (all (n, 2), common NE frame);
-        advances the integral and feed-forward states by ``dt_s``."""
+        velocity feedback for it), the slots' position/velocity/acceleration and the EKF velocity drift to
+        compensate (``VelocityBlend.drift_ne_mps``; None: none) (all (n, 2), common NE frame); advances the
+        integral, feed-forward and drift states by ``dt_s``."""
         gains = self.gains
         delay = gains.telemetry_delay_s
         # a measurement is ``telemetry_delay_s`` old: compare it with the slot of that time
         e = self.error_m(pos_ne_m, slots_ne_m - delay * slot_vel_ne_mps)
         slot_vel_then = slot_vel_ne_mps - delay * slot_acc_ne_mps2
         e_v = -(self._g @ (np.where(np.isfinite(vel_ne_mps), vel_ne_mps, slot_vel_then) - slot_vel_then))
-        self._tail += dt_s * (gains.tail_gain_s * slot_acc_ne_mps2 - gains.tail_rate_per_s * self._tail)
-        ff = slot_vel_ne_mps + gains.ff_accel_s * slot_acc_ne_mps2 + self._tail
+        # the EKF velocity PX4 is asked to fly: v* - d, with its rate a* - d' (d' filtered at the crossover)
+        drift = (np.zeros_like(self._drift) if drift_ne_mps is None
+                 else clamp_norm(drift_ne_mps, gains.drift_limit_mps))  # fmt: skip
+        if dt_s > 0:
+            blend = min(gains.crossover_rad_s * dt_s, 1.0)
+            self._drift_rate += blend * ((drift - self._drift) / dt_s - self._drift_rate)
+        self._drift = drift
+        vel_ref, acc_ref = slot_vel_ne_mps - drift, slot_acc_ne_mps2 - self._drift_rate
+        self._tail += dt_s * (gains.tail_gain_s * acc_ref - gains.tail_rate_per_s * self._tail)
+        ff = vel_ref + gains.ff_accel_s * acc_ref + self._tail
         integral_mps = self._k * gains.w_int_per_s * self._integral
         raw = ff + self._k * (e + gains.derivative_s * e_v) + integral_mps + self.avoidance_mps(pos_ne_m, slots_ne_m)
         cmd = clamp_norm(raw, self._v_max)

@@ -344,7 +344,8 @@ class Guidance:
         known_col = known[:, None]
         pos_ne = np.where(known_col, pos_ned_m[:, :2], s.slots_ne_m)
         vel_ne = np.where(known_col, self._blend.update(pos_ned_m[:, :2], vel_ned_mps[:, :2], dt_s), np.nan)
-        cmd_ne = self._velocity_law(s).step(pos_ne, vel_ne, s.slots_ne_m, slot_vel, slot_acc, dt_s)
+        drift = np.where(known_col, self._blend.drift_ne_mps, 0.0)
+        cmd_ne = self._velocity_law(s).step(pos_ne, vel_ne, s.slots_ne_m, slot_vel, slot_acc, dt_s, drift)
         if self._vel_cmd_ne is not None:  # commands change at most at the acceleration limit
             cmd_ne = self._vel_cmd_ne + clamp_norm(cmd_ne - self._vel_cmd_ne, self.vehicle_model.max_accel_mps2 * dt_s)
         cmd_ne = np.where(known_col, cmd_ne, 0.0)

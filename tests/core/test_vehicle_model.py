@@ -3,25 +3,11 @@ PX4 SITL steps (tests/data/px4_sitl/steps.csv)."""
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from groundstation.core.vehicle_model import POS, VEL, PX4State, VehicleModel, step_px4
-
-DATA = Path(__file__).resolve().parents[1] / "data" / "px4_sitl"
-
-
-def _load_steps() -> dict[str, np.ndarray]:
-    with open(DATA / "steps.csv", newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-
-    def col(name: str) -> np.ndarray:
-        return np.array([float(r[name]) if r[name] != "" else np.nan for r in rows])
-
-    return {k: col(k) for k in ("t_s", "cmd_vn", "cmd_ve", "vn", "ve")}
+from tests.sitl_data import load
 
 
 def _replay(model: VehicleModel, data: dict[str, np.ndarray], dt: float = 0.005) -> tuple[np.ndarray, ...]:
@@ -46,7 +32,7 @@ def _replay(model: VehicleModel, data: dict[str, np.ndarray], dt: float = 0.005)
 
 
 def test_replay_of_px4_sitl_steps_within_0_15_mps_rms() -> None:
-    meas, sim = _replay(VehicleModel(), _load_steps())
+    meas, sim = _replay(VehicleModel(), load("steps.csv"))
     rms = np.sqrt(np.nanmean((meas - sim) ** 2, axis=0))
     assert rms[0] < 0.15 and rms[1] < 0.15, rms
     # and it is the model that does it: a plain first-order lag of 1.1 s (best plain fit) is far worse
@@ -55,7 +41,7 @@ def test_replay_of_px4_sitl_steps_within_0_15_mps_rms() -> None:
 
 def test_replay_detects_a_wrong_model() -> None:
     """The replay can fail: a model without the integrator and drag fit misses the two time scales."""
-    meas, sim = _replay(VehicleModel(vel_i_acc=0.0, drag_per_s=2.5), _load_steps())
+    meas, sim = _replay(VehicleModel(vel_i_acc=0.0, drag_per_s=2.5), load("steps.csv"))
     assert np.sqrt(np.nanmean((meas - sim) ** 2)) > 0.15
 
 

@@ -5,6 +5,7 @@ to a vehicle slower than the model, and the response estimator against the model
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -14,7 +15,14 @@ from groundstation.core.control import ControlParams
 from groundstation.core.formation import make_formation, slot_positions_ne
 from groundstation.core.response_estimate import ResponseEstimator, reference_response
 from groundstation.core.vehicle_model import PX4State, VehicleModel, step_px4
-from groundstation.core.velocity_law import VelocityBlend, VelocityLaw, design_gains, feedback_matrix
+from groundstation.core.velocity_law import (
+    BLEND_RAD_S,
+    VelocityBlend,
+    VelocityLaw,
+    design_gains,
+    feedback_matrix,
+)
+from tests.sitl_data import load
 
 DT_S = 0.05  # control tick (20 Hz)
 SUB = 10  # plant steps per tick
@@ -48,8 +56,13 @@ def centre_profile(t_s: float, speed_mps: float = 2.0, accel_mps2: float = 1.0, 
     return np.array([p, 0.0]), np.array([v, 0.0]), np.array([a, 0.0])
 
 
-def fly(law_model: VehicleModel, plant: VehicleModel, duration_s: float = 40.0, seed: int = 0):
-    """Fly the square (3 leaders, 1 follower) through the dash; returns (t, speed, max slot error) per tick."""
+def fly(law_model: VehicleModel, plant: VehicleModel, duration_s: float = 40.0, seed: int = 0,
+        drift: Callable[[float], np.ndarray] | None = None, compensate: bool = False):  # fmt: skip
+    """Fly the square (3 leaders, 1 follower) through the dash; returns (t, speed, max slot error) per tick.
+
+    ``drift``: the plant flies its *estimated* velocity while the truth moves faster by drift(t) (4, 2) m/s (PX4's
+    EKF velocity error); the positions it reports are the truth (GPS-held), its velocity the estimate, and the law
+    gets the blended velocity (as the station's guidance does) and, with ``compensate``, the blend's drift."""
     formation = make_formation("square", 4, 5.0)
     params = ControlParams(v_max_mps=5.0, leader_speed_mps=5.0, separation_min_m=1.5, separation_influence_m=4.0)
     law = VelocityLaw(formation, Obstacles.empty(), params, gains_for(law_model))
@@ -59,18 +72,26 @@ def fly(law_model: VehicleModel, plant: VehicleModel, duration_s: float = 40.0, 
     # append + popleft on a deque of m items delays by m items
     in_flight = deque([np.zeros((4, 2))] * round((plant.dead_time_s + LATENCY_S) / (DT_S / SUB)))
     seen = deque([(start.copy(), np.zeros((4, 2)))] * round(LATENCY_S / DT_S))  # telemetry latency
+    blend, offset = VelocityBlend(4), np.zeros((4, 2))  # offset: truth minus the integrated estimate
     rows = []
     for k in range(int(duration_s / DT_S)):
         centre, vel, acc = centre_profile(k * DT_S)
         slots = slot_positions_ne(formation, centre, 0.0)
-        err = np.linalg.norm(state.pos_ne_m - slots, axis=1).max()  # truth and slots at the same time
+        truth = state.pos_ne_m + offset
+        err = np.linalg.norm(truth - slots, axis=1).max()  # truth and slots at the same time
         rows.append((k * DT_S, float(np.linalg.norm(vel)), float(err)))
-        seen.append((state.pos_ne_m.copy(), state.vel_ne_mps.copy()))
+        seen.append((truth.copy(), state.vel_ne_mps.copy()))
         pos, measured_vel = seen.popleft()
-        cmd = law.step(pos, measured_vel, slots, np.tile(vel, (4, 1)), np.tile(acc, (4, 1)), DT_S)
+        drift_in = None
+        if drift is not None:
+            measured_vel = blend.update(pos, measured_vel, DT_S)
+            drift_in = blend.drift_ne_mps if compensate else None
+        cmd = law.step(pos, measured_vel, slots, np.tile(vel, (4, 1)), np.tile(acc, (4, 1)), DT_S, drift_in)
         for _ in range(SUB):
             in_flight.append(cmd)
             step_px4(plant, state, in_flight.popleft(), DT_S / SUB)
+        if drift is not None:
+            offset += drift(k * DT_S) * DT_S
     return np.array(rows)
 
 
@@ -159,3 +180,44 @@ def test_the_velocity_blend_sees_the_drift_that_an_ekf_velocity_bias_hides() -> 
     v = blend.update(pos + [[0.3 * DT_S, 0.0]], np.array([[1.0, 0.0]]), DT_S)  # a sudden 1 m/s change shows at once
     assert v[0, 0] > 1.2
     assert np.isfinite(blend.update(np.full((1, 2), np.nan), np.full((1, 2), np.nan), DT_S)).sum() == 0
+
+
+def _ekf_like_drift(t_s: float) -> np.ndarray:
+    """(4, 2) m/s: a slowly varying velocity-estimate error per vehicle, 0.3 m/s with periods of 12-17 s (PX4's
+    EKF velocity error in the SITL data: 0.13-0.29 m/s RMS, correlation times 2.4-3.4 s)."""
+    phase = np.arange(4)[:, None] * np.array([1.3, 2.1])
+    return 0.3 * np.sin(2 * np.pi * t_s / np.array([12.0, 17.0]) + phase)
+
+
+def test_compensating_the_drift_the_blend_sees_keeps_the_formation_that_an_ekf_velocity_error_moves() -> None:
+    t, speed, err_off = fly(VehicleModel(), VehicleModel(), drift=_ekf_like_drift).T
+    err_on = fly(VehicleModel(), VehicleModel(), drift=_ekf_like_drift, compensate=True)[:, 2]
+    rest, cruise = t > 25.0, (speed > 1.99) & (t > 6.0)
+    assert err_off[rest].max() > 0.5  # the drift matters without the compensation (0.82 m)
+    # with it: 0.56 m at rest, 0.54 m cruising (0.77 m without): PX4's lag limits how much any command can undo
+    assert err_on[rest].max() < 0.8 * err_off[rest].max(), (err_on[rest].max(), err_off[rest].max())
+    assert err_on[cruise].max() < 0.8 * err_off[cruise].max(), (err_on[cruise].max(), err_off[cruise].max())
+
+
+def test_the_drift_estimate_follows_px4s_own_velocity_error_on_the_sitl_recording() -> None:
+    """PX4 SITL (steps.csv): its EKF position and velocity fed to the blend at the station's tick (the latest
+    recorded row every 50 ms) give a drift estimate that follows SIH's true velocity minus the EKF's (filtered in
+    the blend's own band, BLEND_RAD_S), over the whole run of steps and sines."""
+    d = load("steps.csv")
+    cols = [d[k] for k in ("t_s", "n", "e", "vn", "ve", "true_vn", "true_ve")]
+    ok = np.isfinite(np.array(cols)).all(axis=0) & (d["t_s"] > 0.0)
+    t, n, e, vn, ve, true_vn, true_ve = (c[ok] for c in cols)
+    pos, vel, true_vel = np.c_[n, e], np.c_[vn, ve], np.c_[true_vn, true_ve]
+    blend, truth_band = VelocityBlend(1), np.zeros(2)
+    estimate, truth = [], []
+    for k in np.searchsorted(t, np.arange(t[0], t[-1], DT_S), side="right") - 1:
+        blend.update(pos[k : k + 1], vel[k : k + 1], DT_S)
+        truth_band += BLEND_RAD_S * DT_S * (true_vel[k] - vel[k] - truth_band)
+        estimate.append(blend.drift_ne_mps[0].copy())
+        truth.append(truth_band.copy())
+    estimate, truth = np.array(estimate)[100:], np.array(truth)[100:]  # after the first 5 s
+    for axis in range(2):
+        rms = np.sqrt(np.mean(truth[:, axis] ** 2))
+        assert rms > 0.1  # PX4's error is there to see
+        assert np.corrcoef(estimate[:, axis], truth[:, axis])[0, 1] > 0.9
+        assert np.sqrt(np.mean((estimate[:, axis] - truth[:, axis]) ** 2)) < 0.4 * rms

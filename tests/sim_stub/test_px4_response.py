@@ -13,38 +13,23 @@ in the 5 -> -5 m/s reversal, visible in PX4's reported velocity), which no noise
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from functools import cache
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sim_stub import kinematics as k
 from sim_stub.px4 import PARAMS
+from tests.sitl_data import DATA, load
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "px4_sitl"
 DT_S = 0.01  # the emulator's physics step (100 Hz)
 FIT = json.loads((DATA / "fit.json").read_text())
 RUNS = {"steps.csv": ("default_gains", 1.8, 183.75), "steps_p4.csv": ("MPC_XY_VEL_P_ACC_4", 4.0, 56.95)}
 RMS_MAX_MPS = 0.15
 REL_TOL = 0.15
 
-
-@cache
-def load(name: str) -> dict[str, np.ndarray]:
-    with (DATA / name).open() as f:
-        rows = list(csv.DictReader(f))
-    out: dict[str, np.ndarray] = {}
-    for key in rows[0]:
-        values = [r[key] for r in rows]
-        try:
-            out[key] = np.array([float(v) if v != "" else np.nan for v in values])
-        except ValueError:
-            out[key] = np.array(values)
-    return out
 
 
 def limits(n: int, response: str = "px4", **params: float) -> k.Limits:
