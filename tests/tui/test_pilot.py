@@ -176,6 +176,7 @@ async def test_mission_runs_pauses_and_aborts_from_the_keys(swarm: Swarm, tmp_pa
             await pilot.pause(0.5)
             assert "mission paused" in str(app.query_one(StatusBar).content)
             await pilot.press("x")
+            # (paused, they may already hold: wait for the abort itself, then judge the vehicles)
+            await _until(lambda: station.snapshot().mission_state == "aborted", 15, "aborted", station)
             holding = lambda: all(t.mode == "AUTO.LOITER" and not t.landed for t in swarm.truth())
             await _until(holding, 15, "all vehicles hold in the air (truth)", station)
-            assert station.snapshot().mission_state == "aborted"
