@@ -7,9 +7,10 @@ import numpy as np
 from tests.flight.harness import Flight, Sample, mission
 
 # settled formation error p95, truth vs slots (samples the station reports settled: mission running, settled after
-# its last change, nothing being avoided). The truth figure includes PX4's position-estimate error (~0.2 m per axis
-# per vehicle in the SITL data, so the max over 4 vehicles has a p95 near 0.7 m however well the station flies);
-# the station's own figure (its estimates vs slots) is what the control law is responsible for.
+# its last change, nothing being avoided). The truth figure includes PX4's position-estimate error (0.15-0.2 m RMS
+# per axis per vehicle in the SITL data: the max over 4 vehicles has a p95 of 0.52 m however well the station
+# flies, bench/error_budget.py); the station's own figure (its estimates vs slots) is what the control law is
+# responsible for.
 TRUTH_P95_M = 1.5  # as tests/sim/test_px4_formation.py
 BELIEVED_MOVING_P95_M = 0.9
 BELIEVED_HOVER_P95_M = 0.9

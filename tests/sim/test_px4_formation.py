@@ -16,8 +16,9 @@ from groundstation.sim.virtual_loop import run_virtual
 
 ROOT = Path(__file__).resolve().parents[2]
 DEMO = load_mission(ROOT / "missions" / "demo.yaml")
-# settled formation error p95: truth (includes PX4's EKF position error, ~0.2 m per axis per vehicle, so the max
-# over 4 vehicles has a p95 near 0.7 m however well the station flies) and as the station believed it (its control)
+# settled formation error p95: truth (includes PX4's EKF position error, 0.15-0.2 m RMS per axis per vehicle: the
+# max over 4 vehicles has a p95 of 0.52 m however well the station flies, bench/error_budget.py) and as the station
+# believed it (its control)
 TRUTH_P95_M = 1.5
 # The station's own figure, as the real-time test (tests/flight/test_demo.py). It was 0.7 m, a bound the seeds
 # passed, not the law: the second of two demos in a row gave 0.56-0.85 m over seeds 13-18 before the landing waves
