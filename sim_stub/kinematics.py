@@ -358,7 +358,6 @@ def _step_kernel(pos0, vel0, yaw0, integ0, tilt0, thrust0, shaped_sp0, hist0, ag
     return pos, vel, accel, yaw, on_ground, integ, tilt, thrust, shaped_sp, hist, age
 
 
-
 def step(state: KinematicState, cmd: Command, limits: Limits, dt_s: float) -> KinematicState:
     """Advance all vehicles by dt_s: speed limits, each vehicle's velocity response ("px4" or "fast"), free fall
     with the motors off, ground contact, and a rate-limited yaw."""
@@ -380,6 +379,7 @@ def attitude_rad(state: KinematicState) -> tuple[np.ndarray, np.ndarray]:
 
 @numba.njit(cache=True)
 def _attitude_kernel(tilt, yaw, on_ground):
+    """`attitude_rad` for N vehicles, one at a time (compiled by numba)."""
     n = yaw.shape[0]
     roll, pitch = np.zeros(n), np.zeros(n)
     for i in range(n):
