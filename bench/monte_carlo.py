@@ -3,7 +3,7 @@ per-vehicle response lags and packet loss; judged on the emulator's truth.
 
 Per trial (all drawn from ``--seed`` and the trial number, so every trial is reproducible on its own):
 
-- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 3 m apart (``MIN_GAP_M``; the emulator's
+- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 4 m apart (``MIN_GAP_M``, the take-off clearance; the emulator's
   layout and the mission's start: ``sim.start_offsets_ne_m``, ``start_center_ne_m`` = their centroid, explicit
   ``origin``);
 - steps: takeoff, a first formation (square / triangle / line, heading 0-360 deg, spacing 4-8 m), 6 s to assemble
@@ -52,17 +52,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.mission.check import check_mission
 from groundstation.mission.convert import flight_plan
+from groundstation.mission.plan import takeoff_clearance_m
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission, ObstacleSpec
 from groundstation.sim.lockstep import LockstepResult, run_lockstep
 from sim_stub import PX4_HOME, SwarmConfig, SwarmEngine
 
 FIELD_M = 20.0
-# start layouts at least what ``check`` demands (``start_problem``: limits.min_separation_m + estimate_margin_m,
-# 1.5 + 1.5 m): PX4's take-off holds each vehicle's *estimated* position and the truth drifts with the estimate
-# error, before the station steers anything (starts 2 m apart breached at 1.47 m, seed 2 trial 25; 2.7 m apart came
-# to 1.55 m, seed 1 trial 184)
-MIN_GAP_M = 3.0
 SHAPES = ("square", "triangle", "line")
 CHANGES = 4
 LAG_RANGE_S = (0.25, 1.5)
@@ -82,6 +78,11 @@ BASE: dict[str, Any] = {  # the demo's fleet, gains and limits (missions/demo.ya
     "limits": {"max_speed_mps": 4, "max_accel_mps2": 3, "min_separation_m": 1.5, "transition_s": 6,
                "separation_influence_m": 3},
 }  # fmt: skip
+# start layouts at least what ``check`` and the station demand (``takeoff_clearance_m`` of these limits:
+# min_separation_m + 2 takeoff_drift_m = 4 m): PX4's take-off holds each vehicle's *estimated* position and the truth
+# drifts with the estimate error, before the station steers anything (starts 2 m apart breached at 1.47 m, seed 2
+# trial 25; a row 3 m apart at 0.92 m)
+MIN_GAP_M = takeoff_clearance_m(flight_plan(Mission.model_validate({**BASE, "steps": ["takeoff"]})).limits)
 
 
 # -- random missions -----------------------------------------------------------------------------------------

@@ -77,8 +77,8 @@ def check_mission(mission: Mission) -> list[Issue]:
     return [*_path(mission, reference, obstacles, first)]
 
 
-START_EXPECTED = ("start positions distinct, limits.min_separation_m + limits.estimate_margin_m apart and clear of "
-                  "every obstacle")
+START_EXPECTED = ("start positions limits.min_separation_m + 2 x limits.takeoff_drift_m apart (at least "
+                  "limits.min_separation_m + limits.estimate_margin_m) and clear of every obstacle")
 
 
 def _start_layouts(mission: Mission) -> list[tuple[Loc, np.ndarray]]:

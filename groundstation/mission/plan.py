@@ -104,6 +104,7 @@ class SafetyLimits:
     estimate_margin_m: float
     separation_influence_m: float | None
     land_drift_m: float
+    takeoff_drift_m: float
     obstacle_margin_m: float
     min_altitude_m: float
     max_altitude_m: float
@@ -208,27 +209,35 @@ def place_obstacles(obstacles: tuple[PlannedObstacle, ...], origin: GeodeticOrig
     )
 
 
+def takeoff_clearance_m(limits: SafetyLimits) -> float:
+    """Distance (m) two vehicles' homes need for a take-off together: ``min_separation_m + 2 takeoff_drift_m``
+    (PX4's AUTO.TAKEOFF and the hold after it, which the station cannot steer, carry each one up to
+    ``takeoff_drift_m`` from its home by truth), and at least ``min_separation_m + estimate_margin_m``, the
+    distance the safety filter keeps once the formation flies. With the estimate margin alone (3 m), 4 of 60 demos
+    from a row 3 m apart came below the minimum separation by truth (worst 0.92 m, at the end of the climb), one
+    of 40 from 3.5 m (1.42 m); from 4 m, none of 40 (worst 1.80 m)."""
+    return max(limits.min_separation_m + 2.0 * limits.takeoff_drift_m,
+               limits.min_separation_m + limits.estimate_margin_m)
+
+
 def start_problem(plan: FlightPlan, positions_ne_m: np.ndarray, obstacles: Obstacles,
                   tolerance_m: float = 0.0) -> str | None:
     """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
-    two vehicles closer than ``limits.min_separation_m + limits.estimate_margin_m``, or one within an obstacle's
-    collision radius plus ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's
-    layout, the station of the vehicles' real positions before it arms.
-
-    Why the estimate margin: PX4's take-off (AUTO.TAKEOFF, which the station cannot steer) holds each vehicle's
-    *estimated* position, so the truth drifts with the EKF's error; two vehicles 2.7 m apart came 1.55 m apart by
-    the end of the climb in the Monte Carlo (seed 1, trial 184), two 2.0 m apart 1.47 m (seed 2, trial 25). The
-    margin is the one the safety filter keeps in flight for the same errors. ``tolerance_m``: measured positions
-    (the station's) may fall short of the pair distance by this much (GPS scatter at rest)."""
+    two vehicles closer than :func:`takeoff_clearance_m`, or one within an obstacle's collision radius plus
+    ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's layout, the station of the
+    vehicles' real positions before it arms. ``tolerance_m``: measured positions (the station's) may fall short of
+    the pair distance by this much (GPS scatter at rest)."""
     pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
     ids = plan.system_ids
-    need = plan.limits.min_separation_m + plan.limits.estimate_margin_m
+    need = takeoff_clearance_m(plan.limits)
     i, j = np.triu_indices(len(pos), 1)
     gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
     close = np.flatnonzero(gaps < need - tolerance_m)
     if close.size:
         k = close[np.argmin(gaps[close])]
-        return f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart (less than {need:g} m)"
+        return (f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart, less than the {need:g} m a "
+                "take-off needs (limits.min_separation_m + 2 x limits.takeoff_drift_m: PX4's take-off and hold "
+                "stray with its estimate); move them apart")
     if len(obstacles.centers_ne_m):
         gap = np.linalg.norm(pos[:, None, :] - obstacles.centers_ne_m, axis=-1)
         inside = np.argwhere(gap < obstacles.collision_radius_m + plan.limits.obstacle_margin_m)

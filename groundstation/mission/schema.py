@@ -200,6 +200,13 @@ class Limits(StrictModel):
     position loop; the safety filter does not act there), metres; default: the p95 over 80 landings on the
     emulator's PX4 response (20 Monte Carlo trials: p50 0.65 m, p95 1.19 m, worst 1.83 m). Vehicles whose land
     points are closer than ``min_separation_m + estimate_margin_m + 2 land_drift_m`` land one after the other."""
+    takeoff_drift_m: Real = Field(1.25, ge=0, le=20)
+    """How far PX4's take-off (AUTO.TAKEOFF, then its hold until the formation starts; the station steers neither)
+    may carry a vehicle from its home, metres: PX4 holds its *estimated* position with a P loop (MPC_XY_P) over a
+    velocity loop that flies the EKF's velocity, so the EKF's slowly varying velocity error (0.15-0.29 m/s RMS in
+    SITL) moves the truth by that error over MPC_XY_P plus the position error. Default: the p99 over 200 take-offs
+    on the emulator's PX4 response (``python bench/takeoff_drift.py --seeds 50``: p50 0.50 m, p95 1.03 m, p99
+    1.22 m, worst 1.37 m). Vehicles take off only from homes ``min_separation_m + 2 takeoff_drift_m`` apart."""
     obstacle_margin_m: Real = Field(1.0, ge=0, le=100)
     """Extra clearance the leaders' planned path keeps outside every collision radius, metres."""
     min_altitude_m: Real = Field(2.0, ge=0, le=MAX_ALTITUDE_M)

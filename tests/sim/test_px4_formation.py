@@ -9,8 +9,11 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
+from groundstation.mission.plan import takeoff_clearance_m
 from groundstation.sim.lockstep import CONNECT_TIMEOUT_S, Lockstep, run_lockstep
 from groundstation.sim.virtual_loop import run_virtual
 
@@ -40,9 +43,23 @@ def test_the_demo_on_px4_dynamics_holds_its_formation() -> None:
     judged(run_lockstep(DEMO, seed=11, response="px4"))
 
 
-def test_the_demo_from_a_row_3_m_apart() -> None:
-    row = [(0.0, 3.0 * i) for i in range(4)]
-    judged(run_lockstep(DEMO, seed=12, response="px4", layout_ne_m=row))
+CLEARANCE_M = takeoff_clearance_m(flight_plan(DEMO).limits)
+
+
+@pytest.mark.parametrize("seed", range(12, 18))
+def test_the_demo_from_a_row_at_the_takeoff_clearance(seed: int) -> None:
+    """Four vehicles in a row as close as a take-off allows (4 m): every seed flies the demo and, by truth, no
+    pair comes below the minimum separation (PX4's take-off strays with its estimate before the station steers;
+    from 3 m, 4 of 60 seeds breached, down to 0.92 m)."""
+    row = [(0.0, CLEARANCE_M * i) for i in range(4)]
+    judged(run_lockstep(DEMO, seed=seed, response="px4", layout_ne_m=row))
+
+
+def test_a_row_3_m_apart_is_refused_before_anything_arms() -> None:
+    result = run_lockstep(DEMO, seed=12, response="px4", layout_ne_m=[(0.0, 3.0 * i) for i in range(4)])
+    assert not result.ok
+    assert "start 3.00 m apart" in result.mission.reason and "takeoff_drift_m" in result.mission.reason
+    assert result.final_truth and not any(t.armed or not t.landed for t in result.final_truth)
 
 
 def test_two_demos_in_a_row_the_second_from_where_the_first_landed() -> None:
