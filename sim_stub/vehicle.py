@@ -623,13 +623,15 @@ class Vehicle:
     def _rtl_velocity(self, cruise: float) -> np.ndarray:
         home = self.home_local_m if self.home_local_m is not None else self.pos_local_m
         if self.rtl_phase == "climb" and self.rtl_return_down_m is None:
+            # PX4's RtlDirect sets the climb's setpoint once, on entering the climb: the position then, at the
+            # return altitude; the position loop holds it (it does not follow the vehicle as it climbs)
             self.rtl_return_down_m = self._return_down_m(home)
+            self.target_local_m = np.array([self.pos_local_m[0], self.pos_local_m[1],
+                                            min(self.rtl_return_down_m, float(self.pos_local_m[2]))])
         return_down = self.rtl_return_down_m if self.rtl_return_down_m is not None else float(self.pos_local_m[2])
-        if self.rtl_phase == "climb":
-            target = np.array([self.pos_local_m[0], self.pos_local_m[1], min(return_down, self.pos_local_m[2])])
-            if abs(self.pos_local_m[2] - target[2]) < 0.5 or self.pos_local_m[2] <= return_down:
-                self.rtl_phase = "return"
-            self.target_local_m = target
+        if self.rtl_phase == "climb" and (abs(self.pos_local_m[2] - self.target_local_m[2]) < 0.5
+                                          or self.pos_local_m[2] <= return_down):
+            self.rtl_phase = "return"
         if self.rtl_phase == "return":
             self.target_local_m = np.array([home[0], home[1], min(return_down, self.target_local_m[2])])
             if float(np.linalg.norm(self.pos_local_m[:2] - home[:2])) < float(self.params["NAV_ACC_RAD"]) / 4:

@@ -29,7 +29,7 @@ from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
 from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
 from groundstation.engine.state import Obstacle
 from groundstation.errors import FormationError
-from groundstation.mission.plan import FlightPlan, FormationStep, HoldStep, Step
+from groundstation.mission.plan import FlightPlan, FormationStep, GotoStep, HoldStep, Step
 from groundstation.mission.reference import Reference, ReferenceSample
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
@@ -199,6 +199,30 @@ class Guidance:
                 f"(< {self.plan.limits.min_separation_m:g} m minimum separation); try a larger spacing"
             )
         self._sample = self._reference.at(self.time_s)
+
+    def return_to(self, centre_ne_m: np.ndarray, speed_mps: float) -> None:
+        """The formation in force (shape, spacing, heading, the same vehicles on the same slots) flies to
+        ``centre_ne_m`` (2,) common NE metres at ``speed_mps`` and holds there: a manual reference (the leaders'
+        path planned around the obstacles as a mission's goto). FormationError if it cannot be flown."""
+        now = FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None,
+                            heading_deg=self.heading_deg, transition_s=None, wait=True)  # fmt: skip
+        goto = GotoStep(waypoints_ne_m=((float(centre_ne_m[0]), float(centre_ne_m[1])),), speed_mps=float(speed_mps),
+                        corner_radius_m=0.0, face_path=False)  # fmt: skip
+        steps = (now, goto, HoldStep(duration_s=0.0))
+        self._reference = Reference.from_plan(self.plan, self._sample.center_ne_m,
+                                              start_positions_ne_m=self._sample.slots_ne_m, steps=steps)
+        self._steps = steps
+        self.in_mission, self.time_s = False, 0.0
+        self._sample = self._reference.at(0.0)
+
+    def reference_done(self) -> bool:
+        """The reference in use has reached its end (a manual one: its last slots hold from then on)."""
+        return self.time_s >= self._reference.duration_s - 1e-9
+
+    @property
+    def launch_centre_ne_m(self) -> np.ndarray:
+        """(2,) common NE metres: where the mission's first formation assembles (its start centre)."""
+        return np.asarray(self.mission_reference.at(0.0).center_ne_m, dtype=float)
 
     def restart_mission(self) -> None:
         """A mission run starts: its reference from mission time 0."""

@@ -61,6 +61,7 @@ MIN_POSITION_RATE_HZ = 20.0  # position stream requested from each vehicle, at l
 NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
 START_TOLERANCE_M = 0.2  # measured start positions may fall this short of the required pair distance
+RETURN_SPEED_MPS = 2.0  # a mission's rtl flies the formation back at this speed (at most limits.max_speed_mps)
 DELAY_PROBES = 6  # at most this many timed parameter reads per link before a formation flight; the fastest counts
 DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its answer is late for)
 # (a probe whose packet was lost comes back only with MAVSDK's resend, 0.5 s later: at 20 % loss each way all 6
@@ -732,7 +733,8 @@ class Station:
             await asyncio.sleep(self._loop.period_s)
 
     async def mission_land(self, *, rtl: bool, timeout_s: float) -> None:
-        """Land (or RTL) everyone and wait until all are on the ground and disarmed.
+        """Land everyone (``rtl``: the formation returns first, :meth:`_return_in_formation`) and wait until all
+        are on the ground and disarmed.
 
         A landing is PX4's AUTO.LAND, which the safety filter cannot steer: PX4 holds a land point (where the
         command found the vehicle, moved on by its braking distance) on its estimate while it descends, and the
@@ -746,6 +748,9 @@ class Station:
         than spreading the formation first (a change the mission did not plan, needing room it may not have) or
         descending in offboard (PX4 still lands the last metre on its own): no airspace is needed, the filter
         keeps watching whoever waits, and only the pairs that need it cost time (one descent per extra wave)."""
+        if rtl and self._formation_active:  # back over the launch point in formation, then landed as above
+            await self._return_in_formation()
+            rtl = False
         while not rtl and self._formation_active:  # each wave from a settled formation
             await self._until_settled(lambda: self._runner.state, "landing anyway")
             waves = self._landing_waves()
@@ -756,6 +761,26 @@ class Station:
                                     self.link.return_to_launch if rtl else self.link.land)  # fmt: skip
         await self._each("landed", None, lambda sid: self.link.wait_until(
             lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
+
+    async def _return_in_formation(self) -> None:
+        """A mission's ``rtl`` while the formation flies: the formation in force flies back to where the mission's
+        first formation assembled (at ``RETURN_SPEED_MPS``, under the safety filter) and lands there in waves, on
+        its slots, not on each vehicle's own home. PX4's RTL would climb every vehicle to RTL_RETURN_ALT (60 m)
+        and fly each straight to its home at that one altitude: the paths cross (the demo ending in ``rtl`` came
+        0.09-1.36 m apart by truth in 8 of 8 lockstep seeds) and the vehicles descend at homes closer than the
+        landing clearance together."""
+        centre = self._guidance.launch_centre_ne_m
+        speed = min(RETURN_SPEED_MPS, self.plan.limits.max_speed_mps)
+        try:
+            self._guidance.return_to(centre, speed)
+        except FormationError as exc:
+            raise GroundStationError(f"the formation cannot return to the launch point: {exc}") from exc
+        self._emit("mission", f"returning in formation to the launch point ({centre[0]:.1f}, {centre[1]:.1f}) m "
+                              f"north/east at {speed:g} m/s, then landing there")  # fmt: skip
+        while not self._guidance.reference_done():
+            if not self._formation_active:
+                raise GroundStationError(self._formation_off_reason)
+            await asyncio.sleep(self._loop.period_s)
 
     def _landing_clearance_m(self) -> float:
         limits = self.plan.limits

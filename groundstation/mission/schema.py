@@ -410,7 +410,9 @@ class LandStep(StrictModel):
 
 
 class RtlStep(StrictModel):
-    """Return every vehicle to its launch point and land."""
+    """Return to the launch point and land: the formation flies back to where it first assembled and lands there
+    in waves (PX4's own RTL, every vehicle straight to its home at one altitude, only if the formation is not
+    flying)."""
 
     kind: Literal["rtl"] = Field("rtl", exclude=True)
     """Step kind (set from the step's key)."""

@@ -10,10 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.plan import takeoff_clearance_m
+from groundstation.mission.schema import Mission
 from groundstation.sim.lockstep import CONNECT_TIMEOUT_S, Lockstep, run_lockstep
 from groundstation.sim.virtual_loop import run_virtual
 
@@ -91,3 +93,21 @@ def test_a_short_monte_carlo_has_no_breach() -> None:
     assert summary["separation_breaches"] == 0, summary
     assert summary["obstacle_collisions"] == 0, summary
     assert summary["success_rate"] == 1.0, summary
+
+
+def test_a_mission_ending_in_rtl_returns_in_formation_and_lands_near_its_launch_point() -> None:
+    """PX4's own RTL would climb every vehicle to 60 m and fly each straight to its home at that one altitude: the
+    paths cross (the demo ending in rtl came 0.09-1.36 m apart by truth in 8 of 8 seeds). The mission's rtl flies
+    the formation back under the safety filter and lands it in waves where it first assembled."""
+    data = yaml.safe_load((ROOT / "missions" / "demo.yaml").read_text(encoding="utf-8"))
+    assert data["steps"][-1] == "land"
+    data["steps"][-1] = "rtl"
+    mission = Mission.model_validate(data)
+    result = run_lockstep(mission, seed=21, response="px4")
+    judged(result, mission)
+    assert any(e.text.startswith("returning in formation") for e in result.events)
+    ne, down = result.truth_pos_ned_m[:, :, :2], result.truth_pos_ned_m[:, :, 2]
+    launch = np.asarray(flight_plan(mission).start_center_ne_m)
+    assert np.linalg.norm(ne.mean(axis=1) - launch, axis=1).max() > 15.0  # it did fly away
+    assert np.linalg.norm(ne[-1] - launch, axis=1).max() < 2.0 * mission.spacing_m  # and came back
+    assert -down.min() < mission.altitude_m + 2.0  # at the formation's altitude, not PX4's return altitude
