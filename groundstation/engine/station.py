@@ -393,6 +393,14 @@ class Station:
         await self._leave_formation(Command.LAND, system_id, self.link.land)
 
     async def rtl(self, system_id: int | None = None) -> None:
+        """Return to launch. The whole fleet while the formation flies: as a mission's ``rtl`` (it ends a running
+        mission), the formation flies back and lands in waves, and this returns once all are down. One vehicle,
+        or a fleet not in formation: PX4's RTL (every vehicle straight to its own home at RTL_RETURN_ALT)."""
+        if system_id is None and self._formation_active:
+            self._refuse_unless(Command.RTL, None)
+            await self._runner.cancel("operator rtl: the formation returns and lands")
+            await self.mission_land(rtl=True, timeout_s=LANDED_TIMEOUT_S)
+            return
         await self._leave_formation(Command.RTL, system_id, self.link.return_to_launch)
 
     async def kill(self, system_id: int | None = None) -> None:

@@ -111,3 +111,30 @@ def test_a_mission_ending_in_rtl_returns_in_formation_and_lands_near_its_launch_
     assert np.linalg.norm(ne.mean(axis=1) - launch, axis=1).max() > 15.0  # it did fly away
     assert np.linalg.norm(ne[-1] - launch, axis=1).max() < 2.0 * mission.spacing_m  # and came back
     assert -down.min() < mission.altitude_m + 2.0  # at the formation's altitude, not PX4's return altitude
+
+
+def test_the_operators_return_during_a_mission_brings_the_formation_back_and_lands_it() -> None:
+    """The operator's fleet return while the demo flies its triangle: the mission ends, the formation flies back
+    and lands in waves (not PX4's RTL), by truth apart and on the ground near the launch point."""
+
+    async def fly():
+        async with Lockstep(DEMO, seed=22, response="px4") as ls:
+            await ls.station.connect(timeout_s=CONNECT_TIMEOUT_S)
+            await ls.station.run_mission()
+            while "triangle" not in ls.station.snapshot().mission_step:
+                await asyncio.sleep(0.5)
+            await asyncio.sleep(5.0)
+            await ls.station.rtl()
+            mission = await ls.station.wait_mission()
+            await asyncio.sleep(2.0)
+            return ls.result(mission, 0.0)
+
+    result = run_virtual(fly())
+    assert result.mission.state == "aborted" and "operator rtl" in result.mission.reason, result.mission
+    assert any(e.text.startswith("returning in formation") for e in result.events)
+    assert result.landed_disarmed
+    assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
+    ne, down = result.truth_pos_ned_m[:, :, :2], result.truth_pos_ned_m[:, :, 2]
+    launch = np.asarray(flight_plan(DEMO).start_center_ne_m)
+    assert np.linalg.norm(ne[-1] - launch, axis=1).max() < 2.0 * DEMO.spacing_m
+    assert -down.min() < DEMO.altitude_m + 2.0
