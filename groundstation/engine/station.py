@@ -390,6 +390,12 @@ class Station:
         await self._leave_formation(Command.HOLD, system_id, self.link.hold)
 
     async def land(self, system_id: int | None = None) -> None:
+        """Land. The whole fleet while the formation flies: as a mission's ``land`` (it ends a running mission),
+        from the formation's slots in waves (:meth:`mission_land`), returning once all are down. One vehicle, or
+        a fleet not in formation: PX4's LAND where each one is."""
+        if system_id is None and self._formation_active:
+            await self._fleet_lands(Command.LAND, rtl=False)
+            return
         await self._leave_formation(Command.LAND, system_id, self.link.land)
 
     async def rtl(self, system_id: int | None = None) -> None:
@@ -397,11 +403,16 @@ class Station:
         mission), the formation flies back and lands in waves, and this returns once all are down. One vehicle,
         or a fleet not in formation: PX4's RTL (every vehicle straight to its own home at RTL_RETURN_ALT)."""
         if system_id is None and self._formation_active:
-            self._refuse_unless(Command.RTL, None)
-            await self._runner.cancel("operator rtl: the formation returns and lands")
-            await self.mission_land(rtl=True, timeout_s=LANDED_TIMEOUT_S)
+            await self._fleet_lands(Command.RTL, rtl=True)
             return
         await self._leave_formation(Command.RTL, system_id, self.link.return_to_launch)
+
+    async def _fleet_lands(self, command: Command, *, rtl: bool) -> None:
+        """The operator's fleet-wide land or rtl while the formation flies: the mission (if any) ends, then the
+        formation lands as a mission's step would."""
+        self._refuse_unless(command, None)
+        await self._runner.cancel(f"operator {command}: the formation {'returns and ' if rtl else ''}lands")
+        await self.mission_land(rtl=rtl, timeout_s=LANDED_TIMEOUT_S)
 
     async def kill(self, system_id: int | None = None) -> None:
         """Disarm at once, even in the air (the TUI asks twice)."""

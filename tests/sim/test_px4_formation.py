@@ -113,28 +113,44 @@ def test_a_mission_ending_in_rtl_returns_in_formation_and_lands_near_its_launch_
     assert -down.min() < mission.altitude_m + 2.0  # at the formation's altitude, not PX4's return altitude
 
 
-def test_the_operators_return_during_a_mission_brings_the_formation_back_and_lands_it() -> None:
-    """The operator's fleet return while the demo flies its triangle: the mission ends, the formation flies back
-    and lands in waves (not PX4's RTL), by truth apart and on the ground near the launch point."""
+def operator_ends_the_demo_from_its_triangle(command: str, seed: int):
+    """The demo in lockstep; 5 s into its triangle the operator's fleet-wide ``command``; the judged result."""
 
     async def fly():
-        async with Lockstep(DEMO, seed=22, response="px4") as ls:
+        async with Lockstep(DEMO, seed=seed, response="px4") as ls:
             await ls.station.connect(timeout_s=CONNECT_TIMEOUT_S)
             await ls.station.run_mission()
             while "triangle" not in ls.station.snapshot().mission_step:
                 await asyncio.sleep(0.5)
             await asyncio.sleep(5.0)
-            await ls.station.rtl()
+            await getattr(ls.station, command)()
             mission = await ls.station.wait_mission()
             await asyncio.sleep(2.0)
             return ls.result(mission, 0.0)
 
     result = run_virtual(fly())
-    assert result.mission.state == "aborted" and "operator rtl" in result.mission.reason, result.mission
-    assert any(e.text.startswith("returning in formation") for e in result.events)
+    assert result.mission.state == "aborted" and f"operator {command}" in result.mission.reason, result.mission
     assert result.landed_disarmed
     assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
-    ne, down = result.truth_pos_ned_m[:, :, :2], result.truth_pos_ned_m[:, :, 2]
+    assert -result.truth_pos_ned_m[:, :, 2].min() < DEMO.altitude_m + 2.0  # never PX4's return altitude
+    return result
+
+
+def test_the_operators_return_during_a_mission_brings_the_formation_back_and_lands_it() -> None:
+    """The operator's fleet return while the demo flies its triangle: the mission ends, the formation flies back
+    and lands in waves (not PX4's RTL), by truth apart and on the ground near the launch point."""
+    result = operator_ends_the_demo_from_its_triangle("rtl", seed=22)
+    assert any(e.text.startswith("returning in formation") for e in result.events)
     launch = np.asarray(flight_plan(DEMO).start_center_ne_m)
-    assert np.linalg.norm(ne[-1] - launch, axis=1).max() < 2.0 * DEMO.spacing_m
-    assert -down.min() < DEMO.altitude_m + 2.0
+    assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2] - launch, axis=1).max() < 2.0 * DEMO.spacing_m
+
+
+def test_the_operators_land_during_a_mission_lands_the_formation_in_waves_where_it_is() -> None:
+    """The operator's fleet land in the demo's triangle (5 m sides, under the 5.5 m landing clearance): waves,
+    not four PX4 landings at once; each vehicle lands near where the formation was."""
+    result = operator_ends_the_demo_from_its_triangle("land", seed=23)
+    assert any(e.text.startswith("landing in 2 waves") or e.text.startswith("landing in 3 waves")
+               for e in result.events), [e.text for e in result.events if e.kind == "mission"]
+    assert not any(e.text.startswith("returning in formation") for e in result.events)
+    launch = np.asarray(flight_plan(DEMO).start_center_ne_m)
+    assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2].mean(axis=0) - launch) > 5.0  # landed out there
