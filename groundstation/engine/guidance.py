@@ -220,7 +220,7 @@ class Guidance:
         return self.time_s >= self._reference.duration_s - 1e-9
 
     @property
-    def launch_centre_ne_m(self) -> np.ndarray:
+    def mission_start_centre_ne_m(self) -> np.ndarray:
         """(2,) common NE metres: where the mission's first formation assembles (its start centre)."""
         return np.asarray(self.mission_reference.at(0.0).center_ne_m, dtype=float)
 

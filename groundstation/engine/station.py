@@ -112,6 +112,7 @@ class Station:
         self._formation_off_reason = "the formation stopped"
         self._streaming: set[int] = set()  # vehicles the loop sends formation setpoints to
         self._landing: set[int] = set()  # vehicles sent out of the formation to land (waves, failsafe)
+        self._homes_ne_m = np.full((len(self._ids), 2), np.nan)  # where each took off last (common NE), for rtl
         self.link_delay_s: dict[int, float] = {}  # one-way delay of each link, measured before formation flight
         self._delays = LinkDelayMonitor(self._ids, max(MIN_POSITION_RATE_HZ, plan.rate_hz))  # and during it
         self._probes: set[asyncio.Task[Any]] = set()  # the link delay probes (of this and earlier flights)
@@ -278,6 +279,8 @@ class Station:
                 raise CommandRefused(
                     f"take-off altitude {altitude:g} m above {self._reference_name()} is only {target_m:.1f} m "
                     f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command=Command.TAKEOFF)
+            on_ground = self.link.telemetry(sid).pos_ned_m
+            self._homes_ne_m[self._ids.index(sid)] = np.nan if on_ground is None else on_ground[:2]
             await self.link.takeoff(sid, target_m)
             await self.link.wait_until(
                 lambda t: t.in_air and t.flight_mode != "TAKEOFF" and t.height_m is not None
@@ -782,13 +785,15 @@ class Station:
             lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
 
     async def _return_in_formation(self) -> None:
-        """A mission's ``rtl`` while the formation flies: the formation in force flies back to where the mission's
-        first formation assembled (at ``RETURN_SPEED_MPS``, under the safety filter) and lands there in waves, on
-        its slots, not on each vehicle's own home. PX4's RTL would climb every vehicle to RTL_RETURN_ALT (60 m)
+        """A mission's ``rtl`` while the formation flies: the formation in force flies back to the launch point (the
+        centroid of where this station took its vehicles off; else where the mission's first formation assembles)
+        at ``RETURN_SPEED_MPS``, under the safety filter, and lands there in waves, on its slots, not on each
+        vehicle's own home. PX4's RTL would climb every vehicle to RTL_RETURN_ALT (60 m)
         and fly each straight to its home at that one altitude: the paths cross (the demo ending in ``rtl`` came
         0.09-1.36 m apart by truth in 8 of 8 lockstep seeds) and the vehicles descend at homes closer than the
         landing clearance together."""
-        centre = self._guidance.launch_centre_ne_m
+        homes = self._homes_ne_m[np.isfinite(self._homes_ne_m).all(axis=1)]
+        centre = homes.mean(axis=0) if len(homes) else self._guidance.mission_start_centre_ne_m
         speed = min(RETURN_SPEED_MPS, self.plan.limits.max_speed_mps)
         try:
             self._guidance.return_to(centre, speed)

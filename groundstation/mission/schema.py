@@ -410,8 +410,8 @@ class LandStep(StrictModel):
 
 
 class RtlStep(StrictModel):
-    """Return to the launch point and land: the formation flies back to where it first assembled and lands there
-    in waves (PX4's own RTL, every vehicle straight to its home at one altitude, only if the formation is not
+    """Return to the launch point and land: the formation flies back over where its vehicles took off and lands
+    there in waves (PX4's own RTL, every vehicle straight to its home at one altitude, only if the formation is not
     flying)."""
 
     kind: Literal["rtl"] = Field("rtl", exclude=True)

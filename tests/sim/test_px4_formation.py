@@ -98,7 +98,7 @@ def test_a_short_monte_carlo_has_no_breach() -> None:
 def test_a_mission_ending_in_rtl_returns_in_formation_and_lands_near_its_launch_point() -> None:
     """PX4's own RTL would climb every vehicle to 60 m and fly each straight to its home at that one altitude: the
     paths cross (the demo ending in rtl came 0.09-1.36 m apart by truth in 8 of 8 seeds). The mission's rtl flies
-    the formation back under the safety filter and lands it in waves where it first assembled."""
+    the formation back under the safety filter and lands it in waves over where it took off."""
     data = yaml.safe_load((ROOT / "missions" / "demo.yaml").read_text(encoding="utf-8"))
     assert data["steps"][-1] == "land"
     data["steps"][-1] = "rtl"
@@ -154,3 +154,33 @@ def test_the_operators_land_during_a_mission_lands_the_formation_in_waves_where_
     assert not any(e.text.startswith("returning in formation") for e in result.events)
     launch = np.asarray(flight_plan(DEMO).start_center_ne_m)
     assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2].mean(axis=0) - launch) > 5.0  # landed out there
+
+
+def test_the_operators_return_lands_where_the_fleet_took_off_not_at_the_missions_start() -> None:
+    """Operator flow without a mission, from a row to the north (its centre 10 m from the mission's start centre,
+    both around the first vehicle's home): take off, start the formation (it assembles around the fleet), change
+    its shape, return: the formation lands around where it took off, not around the mission file's start centre."""
+    layout = [(5.0 * k, 0.0) for k in range(4)]
+
+    async def fly():
+        async with Lockstep(DEMO, seed=24, response="px4", layout_ne_m=layout) as ls:
+            station = ls.station
+            await station.connect(timeout_s=CONNECT_TIMEOUT_S)
+            await station.arm()
+            await station.takeoff()
+            await station.start_formation()
+            await station.set_formation("line", 5.0, 90.0)
+            await asyncio.sleep(12.0)
+            await station.rtl()
+            await asyncio.sleep(2.0)
+            return ls.truth(), ls.result(station.mission_result(), 0.0)
+
+    truth, result = run_virtual(fly())
+    assert all(t.landed and not t.armed for t in truth)
+    assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
+    homes = result.truth_pos_ned_m[0, :, :2]
+    landed = result.truth_pos_ned_m[-1, :, :2]
+    start = np.asarray(flight_plan(DEMO).start_center_ne_m)
+    assert np.linalg.norm(homes.mean(axis=0) - start) > 8.0  # the two candidates are far apart
+    assert np.linalg.norm(landed.mean(axis=0) - homes.mean(axis=0)) < 2.0
+    assert -result.truth_pos_ned_m[:, :, 2].min() < DEMO.altitude_m + 2.0
