@@ -25,7 +25,7 @@ change, no vehicle near an obstacle, no command changed by the safety filter) mo
 what the station believed in the hovering samples: the gap is PX4's position-estimate error), time per trial.
 
     python bench/monte_carlo.py [--trials N | --only K,K,...] [--seed S] [--json] [--workers W] [--loss PCT]
-                                [--response px4|fast]
+                                [--response px4|fast] [--end land|rtl]
 """
 
 from __future__ import annotations
@@ -101,9 +101,10 @@ def _formation(rng: np.random.Generator) -> dict[str, Any]:
                           "spacing_m": round(float(rng.uniform(4.0, 8.0)), 2)}}  # fmt: skip
 
 
-def random_mission(rng: np.random.Generator, changes: int = CHANGES) -> tuple[Mission, list[tuple[float, float]]]:
-    """A valid random mission (schema + check_mission) with ``changes`` goto + formation changes, and its start
-    layout."""
+def random_mission(rng: np.random.Generator, changes: int = CHANGES,
+                   end: str = "land") -> tuple[Mission, list[tuple[float, float]]]:  # fmt: skip
+    """A valid random mission (schema + check_mission) with ``changes`` goto + formation changes, ending in
+    ``end`` (``land`` or ``rtl``: the same draws either way), and its start layout."""
     for _ in range(MAX_DRAWS):
         layout = random_layout(rng)
         centre = np.mean(layout, axis=0)
@@ -117,7 +118,7 @@ def random_mission(rng: np.random.Generator, changes: int = CHANGES) -> tuple[Mi
             steps += [{"goto": {"waypoints_ne_m": [[round(float(there[0]), 2), round(float(there[1]), 2)]],
                                 "speed_mps": 2.0}}, _formation(rng)]  # fmt: skip
             here = there
-        steps += [{"hold": 3}, "land"]
+        steps += [{"hold": 3}, end]
         data = {**BASE, "start_center_ne_m": [float(centre[0]), float(centre[1])], "steps": steps,
                 "sim": {"start_offsets_ne_m": [list(p) for p in layout]}}
         try:
@@ -250,10 +251,11 @@ def response_plan(rng: np.random.Generator, n: int, response: str,
 # -- trials --------------------------------------------------------------------------------------------------
 
 def run_trial(trial: int, seed: int, loss_pct: float, response: str,
-              table: tuple[tuple[float, float], ...] | None = None, changes: int = CHANGES) -> dict[str, Any]:  # fmt: skip
+              table: tuple[tuple[float, float], ...] | None = None, changes: int = CHANGES,
+              end: str = "land") -> dict[str, Any]:  # fmt: skip
     """One trial, reproducible from (seed, trial) (and the lag calibration ``table``)."""
     rng = np.random.default_rng([seed, trial])
-    mission, layout = random_mission(rng, changes)
+    mission, layout = random_mission(rng, changes, end)
     plan = response_plan(rng, len(mission.fleet), response, table)
     began = time.perf_counter()
     result: LockstepResult = run_lockstep(
@@ -320,12 +322,12 @@ def aggregate(trials: list[dict[str, Any]], wall_s: float, workers: int) -> dict
 
 
 def run(trials: int | list[int], seed: int, *, loss_pct: float = 10.0, workers: int = 1, response: str = "px4",
-        changes: int = CHANGES) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
+        changes: int = CHANGES, end: str = "land") -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
     """Run trials 0..``trials``-1 (or the trial numbers listed) over ``workers`` processes; (figures, rows)."""
     began = time.perf_counter()
     table = lag_table(response)
     numbers = range(trials) if isinstance(trials, int) else trials
-    args = [(k, seed, loss_pct, response, table, changes) for k in numbers]
+    args = [(k, seed, loss_pct, response, table, changes, end) for k in numbers]
     if workers > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             rows = list(pool.map(run_trial, *zip(*args, strict=True)))
@@ -343,10 +345,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--only", type=lambda text: [int(k) for k in text.split(",")], metavar="K,K,...",
                         help="run these trial numbers (of --seed) instead of 0..trials-1")
+    parser.add_argument("--end", choices=("land", "rtl"), default="land",
+                        help="the missions' last step (rtl: the formation returns over its take-off point first)")
     parser.add_argument("--json", action="store_true", help="print one JSON object (figures and trials)")
     args = parser.parse_args(argv)
     figures, rows = run(args.only or args.trials, args.seed, loss_pct=args.loss, workers=args.workers,
-                        response=args.response)  # fmt: skip
+                        response=args.response, end=args.end)  # fmt: skip
     if args.json:
         print(json.dumps({"figures": figures, "trials": rows}))
         return
