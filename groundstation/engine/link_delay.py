@@ -43,6 +43,7 @@ class LinkDelayMonitor:
         self._rate_hz = position_rate_hz
         self._trips = {i: collections.deque[float](maxlen=MAX_WINDOW) for i in ids}
         self._counts = {i: collections.deque[tuple[float, int]]() for i in self._trips}
+        self._windows = {i: collections.deque[tuple[float, int]]() for i in self._trips}  # (time, measured window)
 
     def reset(self) -> None:
         """A new formation flight: no probe counts yet (positions keep counting)."""
@@ -61,16 +62,26 @@ class LinkDelayMonitor:
             counts.append((now_s, tel.positions_received))
             while counts[0][0] < now_s - LOSS_WINDOW_S:
                 counts.popleft()
+            windows = self._windows[sid]
+            if self._measured(sid):
+                windows.append((now_s, self._window_for(self.loss(sid))))
+            while windows and windows[0][0] < now_s - LOSS_WINDOW_S:
+                windows.popleft()
 
     def loss(self, system_id: int) -> float:
         """The position stream's loss over LOSS_WINDOW_S: the smaller of its two halves' upper bounds (mean + 2
         standard deviations), so that a delay stepping up (the packets on their way arrive late, once) does not
         read as loss."""
         counts = self._counts[system_id]
-        if len(counts) < 3 or counts[-1][0] - counts[0][0] < 0.5 * LOSS_WINDOW_S:
-            return MAX_LOSS  # not measured yet
+        if not self._measured(system_id):
+            return MAX_LOSS
         mid = len(counts) // 2
         return min(self._loss_bound(counts[0], counts[mid]), self._loss_bound(counts[mid], counts[-1]))
+
+    def _measured(self, system_id: int) -> bool:
+        """Whether the position stream has been counted long enough for a loss figure."""
+        counts = self._counts[system_id]
+        return len(counts) >= 3 and counts[-1][0] - counts[0][0] >= 0.5 * LOSS_WINDOW_S
 
     def _loss_bound(self, start: tuple[float, int], end: tuple[float, int]) -> float:
         expected = (end[0] - start[0]) * self._rate_hz
@@ -80,9 +91,19 @@ class LinkDelayMonitor:
         return min(lost + 2.0 * math.sqrt(lost * (1.0 - lost) / expected) + 1.0 / expected, MAX_LOSS)
 
     def window(self, system_id: int) -> int:
-        """Probes over which the PICK-th fastest counts: enough that fewer than PICK of them came through without
-        a loss has at most FALSE_SLOW_P (each probe is two packets), at most MAX_WINDOW."""
-        q = 1.0 - (1.0 - self.loss(system_id)) ** 2  # a probe lost
+        """Probes over which the PICK-th fastest counts: the largest loss-sized window of the last LOSS_WINDOW_S
+        (:meth:`_window_for`; MAX_WINDOW before the loss is measured). The loss figure is the smaller of two halves'
+        bounds (so that a delay step does not read as loss), which a lucky streak of a lossy link also lowers: 10 %
+        datagram loss once lost nothing for ~3 s, the window fell from 14 probes to 5 just as 4 of the last 5
+        probes had waited for MAVSDK's resend, and a good vehicle was dropped (Monte Carlo, rtl, seed 1 trial
+        35). Held, a lossy link's window stays wide through such a streak."""
+        return max((w for _, w in self._windows[system_id]), default=MAX_WINDOW)
+
+    @staticmethod
+    def _window_for(loss: float) -> int:
+        """Enough probes that fewer than PICK of them came through without a loss has at most FALSE_SLOW_P
+        (``loss`` per packet, each probe two packets), at most MAX_WINDOW."""
+        q = 1.0 - (1.0 - loss) ** 2  # a probe lost
         for n in range(PICK, MAX_WINDOW):
             if sum(math.comb(n, k) * (1.0 - q) ** k * q ** (n - k) for k in range(PICK)) <= FALSE_SLOW_P:
                 return n

@@ -33,7 +33,7 @@ def fed(loss: float, seconds: float = 10.0, *, late_s: float = 0.0) -> LinkDelay
 
 
 def test_the_window_grows_with_the_links_loss_and_nothing_is_judged_before_it_is_full() -> None:
-    clean, lossy, bad = fed(0.0), fed(0.1), fed(0.2)
+    clean, lossy, bad = fed(0.0, 20.0), fed(0.1, 20.0), fed(0.2, 20.0)  # the window holds its last 10 s
     assert clean.window(1) == 5 and 10 <= lossy.window(1) <= 18 and bad.window(1) == MAX_WINDOW
     assert LinkDelayMonitor([1], RATE_HZ).window(1) == MAX_WINDOW  # loss not measured yet: the widest window
     for trip in (0.6, 0.6, 0.6, 0.6):
@@ -56,3 +56,17 @@ def test_a_slow_follower_is_dropped_and_a_slow_leader_makes_all_hold() -> None:
     assert drop.kind == "drop" and "vehicle 4 link delay 0.31 s" in drop.text and "held" in drop.text
     (hold,) = monitor.slow_links({1: (0.31, 5), 4: (0.31, 5)}, 0.2, {1, 2, 3})
     assert hold.kind == "hold_all" and "vehicle 1" in hold.text and "all vehicles hold" in hold.text
+
+
+def test_a_lossy_links_window_stays_wide_through_a_lucky_streak() -> None:
+    """10 % loss, then 5 s in which nothing happened to be lost (Monte Carlo rtl trial 35: the window fell to 5
+    probes and a good vehicle was dropped as slow): the window stays the lossy link's for LOSS_WINDOW_S."""
+    lossy = fed(0.1).window(1)
+    monitor = fed(0.1)
+    base = tel(1, at_s=0.0)
+    received = monitor._counts[1][-1][1]
+    for k in range(1, int(5.0 * RATE_HZ) + 1):
+        received += 1
+        monitor.observe(10.0 + k / RATE_HZ, {1: dataclasses.replace(base, positions_received=received)})
+    assert monitor.loss(1) < 0.02  # the streak's half reads as no loss
+    assert monitor.window(1) >= lossy >= 10
