@@ -6,7 +6,8 @@ tends to the delay's lowest value (300 +- 100 ms reads as 0.20 s), not what the 
 lost request or answer only makes a probe slower (MAVSDK resends it 0.5 s later), so on a lossy link a window of
 lost probes would look like a slow link: the window is sized to the link's loss, measured from the position
 stream (positions received over ``LOSS_WINDOW_S`` against the rate requested; the same loss assumed on the
-uplink), so that a good link's window has fewer than PICK probes through with at most ``FALSE_SLOW_P``. Without
+uplink), so that a good link's window has fewer than PICK probes through with at most ``FALSE_SLOW_P``, and held
+at its largest over the last ``LOSS_WINDOW_S`` (a lossy link's lucky streak must not shrink it). Without
 loss it is 5 probes (a link turning slow is seen 4 probes later, ~7 s at 300 ms each way), at 10 % loss each
 way 15, at 20 % 24 (``MAX_WINDOW``; the loss bound measured from 5 s halves, see :meth:`LinkDelayMonitor.loss`).
 """
