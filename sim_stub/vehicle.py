@@ -626,8 +626,7 @@ class Vehicle:
             # PX4's RtlDirect sets the climb's setpoint once, on entering the climb: the position then, at the
             # return altitude; the position loop holds it (it does not follow the vehicle as it climbs)
             self.rtl_return_down_m = self._return_down_m(home)
-            self.target_local_m = np.array([self.pos_local_m[0], self.pos_local_m[1],
-                                            min(self.rtl_return_down_m, float(self.pos_local_m[2]))])
+            self.target_local_m = np.array([self.pos_local_m[0], self.pos_local_m[1], self.rtl_return_down_m])
         return_down = self.rtl_return_down_m if self.rtl_return_down_m is not None else float(self.pos_local_m[2])
         if self.rtl_phase == "climb" and (abs(self.pos_local_m[2] - self.target_local_m[2]) < 0.5
                                           or self.pos_local_m[2] <= return_down):

@@ -204,15 +204,10 @@ class Guidance:
         """The formation in force (shape, spacing, heading, the same vehicles on the same slots) flies to
         ``centre_ne_m`` (2,) common NE metres at ``speed_mps`` and holds there: a manual reference (the leaders'
         path planned around the obstacles as a mission's goto). FormationError if it cannot be flown."""
-        now = FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None,
-                            heading_deg=self.heading_deg, transition_s=None, wait=True)  # fmt: skip
         goto = GotoStep(waypoints_ne_m=((float(centre_ne_m[0]), float(centre_ne_m[1])),), speed_mps=float(speed_mps),
                         corner_radius_m=0.0, face_path=False)  # fmt: skip
-        steps = (now, goto, HoldStep(duration_s=0.0))
-        self._reference = Reference.from_plan(self.plan, self._sample.center_ne_m,
-                                              start_positions_ne_m=self._sample.slots_ne_m, steps=steps)
-        self._steps = steps
-        self.in_mission, self.time_s = False, 0.0
+        self._fly_manual((self._formation_in_force(), goto, HoldStep(duration_s=0.0)), self._sample.center_ne_m,
+                         self._sample.slots_ne_m)  # fmt: skip
         self._sample = self._reference.at(0.0)
 
     def reference_done(self) -> bool:
@@ -251,16 +246,24 @@ class Guidance:
 
     def _manual(self, shape: str, spacing_m: float | None, heading_deg: float | None, centre: np.ndarray,
                 *, blend: bool, positions: np.ndarray | None = None) -> None:  # fmt: skip
-        now = FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None,
-                            heading_deg=self.heading_deg, transition_s=None, wait=True)  # fmt: skip
         target = FormationStep(shape=shape, spacing_m=spacing_m or self.spacing_m or None,
                                heading_deg=self.heading_deg if heading_deg is None else heading_deg,
                                transition_s=None, wait=True)  # fmt: skip
-        steps = (now, target, HoldStep(duration_s=0.0)) if blend else (target, HoldStep(duration_s=0.0))
+        hold = HoldStep(duration_s=0.0)
+        steps = (self._formation_in_force(), target, hold) if blend else (target, hold)
         # the slots in force keep their vehicles (blend); a new formation is assigned from where they are
-        start = self._sample.slots_ne_m if blend or positions is None else positions
-        self._reference = Reference.from_plan(self.plan, np.asarray(centre, dtype=float), start_positions_ne_m=start,
-                                              steps=steps)  # FormationError: cannot fly
+        self._fly_manual(steps, centre, self._sample.slots_ne_m if blend or positions is None else positions)
+
+    def _formation_in_force(self) -> FormationStep:
+        """The formation flown now (shape, spacing, heading) as a step a manual reference starts from."""
+        return FormationStep(shape=self._sample.shape, spacing_m=self.spacing_m or None,
+                             heading_deg=self.heading_deg, transition_s=None, wait=True)  # fmt: skip
+
+    def _fly_manual(self, steps: tuple[Step, ...], centre_ne_m: np.ndarray, start_ne_m: np.ndarray) -> None:
+        """Follow a manual reference of ``steps`` from ``centre_ne_m``, its vehicles assigned from ``start_ne_m``
+        (n, 2) common NE metres, from its time 0. FormationError if the fleet cannot fly it."""
+        self._reference = Reference.from_plan(self.plan, np.asarray(centre_ne_m, dtype=float),
+                                              start_positions_ne_m=start_ne_m, steps=steps)
         self._steps = steps
         self.in_mission, self.time_s = False, 0.0
 

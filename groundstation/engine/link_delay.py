@@ -15,6 +15,7 @@ way 15, at 20 % 24 (``MAX_WINDOW``; the loss bound measured from 5 s halves, see
 from __future__ import annotations
 
 import asyncio
+import bisect
 import collections
 import contextlib
 import math
@@ -34,6 +35,29 @@ PICK = 2  # the second fastest round trip of the window counts (the fastest tend
 MAX_WINDOW = 24  # probes
 LOSS_WINDOW_S = 10.0  # the position stream's loss is measured over this long (positions counted at each tick)
 MAX_LOSS = 0.9  # a stream losing more is the link failsafes' business (stale, lost)
+
+
+def _false_slow_p(n: int, loss: float) -> float:
+    """Chance that fewer than PICK of n probes came through without a loss (``loss`` per packet, two a probe)."""
+    q = 1.0 - (1.0 - loss) ** 2  # a probe lost
+    return sum(math.comb(n, k) * (1.0 - q) ** k * q ** (n - k) for k in range(PICK))
+
+
+def _loss_limit(n: int) -> float:
+    """The largest per-packet loss for which a window of n probes keeps ``_false_slow_p`` <= FALSE_SLOW_P."""
+    lo, hi = 0.0, 1.0
+    for _ in range(60):  # bisection: the chance grows with the loss
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _false_slow_p(n, mid) <= FALSE_SLOW_P else (lo, mid)
+    return lo
+
+
+_LOSS_LIMITS = [_loss_limit(n) for n in range(PICK, MAX_WINDOW)]  # increasing with n
+
+
+def _window_for(loss: float) -> int:
+    """The fewest probes (PICK.. MAX_WINDOW) whose false-slow chance at ``loss`` is at most FALSE_SLOW_P."""
+    return PICK + bisect.bisect_left(_LOSS_LIMITS, loss)
 
 
 class LinkDelayMonitor:
@@ -63,9 +87,12 @@ class LinkDelayMonitor:
             counts.append((now_s, tel.positions_received))
             while counts[0][0] < now_s - LOSS_WINDOW_S:
                 counts.popleft()
-            windows = self._windows[sid]
+            windows = self._windows[sid]  # newest last, windows decreasing: the first is the largest
             if self._measured(sid):
-                windows.append((now_s, self._window_for(self.loss(sid))))
+                window = _window_for(self.loss(sid))
+                while windows and windows[-1][1] <= window:
+                    windows.pop()
+                windows.append((now_s, window))
             while windows and windows[0][0] < now_s - LOSS_WINDOW_S:
                 windows.popleft()
 
@@ -93,22 +120,13 @@ class LinkDelayMonitor:
 
     def window(self, system_id: int) -> int:
         """Probes over which the PICK-th fastest counts: the largest loss-sized window of the last LOSS_WINDOW_S
-        (:meth:`_window_for`; MAX_WINDOW before the loss is measured). The loss figure is the smaller of two halves'
+        (``_window_for``; MAX_WINDOW before the loss is measured). The loss figure is the smaller of two halves'
         bounds (so that a delay step does not read as loss), which a lucky streak of a lossy link also lowers: 10 %
         datagram loss once lost nothing for ~3 s, the window fell from 14 probes to 5 just as 4 of the last 5
         probes had waited for MAVSDK's resend, and a good vehicle was dropped (Monte Carlo, rtl, seed 1 trial
         35). Held, a lossy link's window stays wide through such a streak."""
-        return max((w for _, w in self._windows[system_id]), default=MAX_WINDOW)
-
-    @staticmethod
-    def _window_for(loss: float) -> int:
-        """Enough probes that fewer than PICK of them came through without a loss has at most FALSE_SLOW_P
-        (``loss`` per packet, each probe two packets), at most MAX_WINDOW."""
-        q = 1.0 - (1.0 - loss) ** 2  # a probe lost
-        for n in range(PICK, MAX_WINDOW):
-            if sum(math.comb(n, k) * (1.0 - q) ** k * q ** (n - k) for k in range(PICK)) <= FALSE_SLOW_P:
-                return n
-        return MAX_WINDOW
+        windows = self._windows[system_id]
+        return windows[0][1] if windows else MAX_WINDOW
 
     def delay_s(self, system_id: int) -> tuple[float, int] | None:
         """(one-way delay, probes it is judged over), or None before a full window: half the PICK-th fastest

@@ -785,10 +785,10 @@ class Station:
             lambda t: not t.armed and not t.in_air, sid, timeout_s, "landed and disarmed"), checked=True)  # fmt: skip
 
     async def _return_in_formation(self) -> None:
-        """A mission's ``rtl`` while the formation flies: the formation in force flies back to the launch point (the
-        centroid of where this station took its vehicles off; else where the mission's first formation assembles)
-        at ``RETURN_SPEED_MPS``, under the safety filter, and lands there in waves, on its slots, not on each
-        vehicle's own home. PX4's RTL would climb every vehicle to RTL_RETURN_ALT (60 m)
+        """An ``rtl`` while the formation flies (a mission's, the operator's): the formation in force flies back to
+        the launch point (the centroid of where this station took its vehicles off; else where the mission's first
+        formation assembles) at ``RETURN_SPEED_MPS``, under the safety filter; :meth:`mission_land` then lands it
+        there in waves, on its slots, not on each vehicle's own home. PX4's RTL would climb every vehicle to RTL_RETURN_ALT (60 m)
         and fly each straight to its home at that one altitude: the paths cross (the demo ending in ``rtl`` came
         0.09-1.36 m apart by truth in 8 of 8 lockstep seeds) and the vehicles descend at homes closer than the
         landing clearance together."""
