@@ -29,17 +29,20 @@ from tests.tui.test_pilot import ALTITUDE_M, _mission, _until, parked_swarm
 SHORT = "[takeoff, {formation: square}, {hold: 3}, land]"  # what matters is the turnaround
 GROUND_ALT_M = (0.0, -4.0, 5.0, 3.0)  # each home's altitude above the first one's
 HEIGHT_TOL_M = 2.0  # true height above its own ground, median over the hold
+# the second flight takes off from where the first landed: a 6 m square lands its neighbours as close as 4.26 m
+# (PX4's landing drift), under the 4.5 m take-off clearance of the default limits, and the station refused it
+SQUARE_M = 8.0
 
 
 @pytest.fixture
 def uneven() -> Iterator[Swarm]:
-    with parked_swarm(ground_alt_m=list(GROUND_ALT_M)) as s:
+    with parked_swarm(SQUARE_M, ground_alt_m=list(GROUND_ALT_M)) as s:
         yield s
 
 
 async def test_pressing_m_twice_flies_the_mission_twice_each_vehicle_above_its_own_home(uneven: Swarm,
                                                                                        tmp_path: Path) -> None:
-    async with attached(_mission(tmp_path, uneven.gcs_ports, SHORT), tmp_path) as station:
+    async with attached(_mission(tmp_path, uneven.gcs_ports, SHORT, SQUARE_M), tmp_path) as station:
         app = GroundStationApp(station)
         async with app.run_test(size=(100, 30)) as pilot:
             await pilot.press("c")

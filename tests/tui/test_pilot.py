@@ -43,22 +43,23 @@ steps: {steps}
 """
 
 
-def _mission(tmp_path: Path, gcs_ports: list[int], steps: str = "[takeoff, {formation: square}, {hold: 5}, land]") -> Path:
+def _mission(tmp_path: Path, gcs_ports: list[int], steps: str = "[takeoff, {formation: square}, {hold: 5}, land]",
+             spacing_m: float = SPACING_M) -> Path:
     fleet = "\n".join(
         f"  - {{system_id: {i + 1}, connection: 'udpin://127.0.0.1:{port}', role: {ROLES[i]}}}"
         for i, port in enumerate(gcs_ports)
     )
     path = tmp_path / "mission.yaml"
-    path.write_text(MISSION.format(altitude=ALTITUDE_M, spacing=SPACING_M, fleet=fleet, steps=steps))
+    path.write_text(MISSION.format(altitude=ALTITUDE_M, spacing=spacing_m, fleet=fleet, steps=steps))
     return path
 
 
 @contextlib.contextmanager
-def parked_swarm(**config: Any) -> Iterator[Swarm]:
-    """Four vehicles parked on the square's slots (so forming up needs no crossing); no preflight auto-disarm
-    meanwhile; ``config``: more SwarmConfig fields."""
+def parked_swarm(spacing_m: float = SPACING_M, **config: Any) -> Iterator[Swarm]:
+    """Four vehicles parked on the slots of a square ``spacing_m`` wide (so forming up needs no crossing); no
+    preflight auto-disarm meanwhile; ``config``: more SwarmConfig fields."""
     gcs_base, vehicle_base = free_port_blocks(4)
-    half = SPACING_M / 2
+    half = spacing_m / 2
     with Swarm(
         count=4,
         gcs_base_port=gcs_base,
