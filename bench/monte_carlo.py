@@ -3,7 +3,7 @@ per-vehicle response lags and packet loss; judged on the emulator's truth.
 
 Per trial (all drawn from ``--seed`` and the trial number, so every trial is reproducible on its own):
 
-- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 4 m apart (``MIN_GAP_M``, the take-off clearance; the emulator's
+- start layout: 4 vehicles anywhere in a 20 x 20 m field, at least 2 m apart (``MIN_GAP_M``; closer than 4 m: take-off layers; the emulator's
   layout and the mission's start: ``sim.start_offsets_ne_m``, ``start_center_ne_m`` = their centroid, explicit
   ``origin``);
 - steps: takeoff, a first formation (square / triangle / line, heading 0-360 deg, spacing 4-8 m), 6 s to assemble
@@ -17,7 +17,8 @@ Per trial (all drawn from ``--seed`` and the trial number, so every trial is rep
 - ``--loss`` % packet loss (default 10) on every link, both ways.
 
 Missions are built as ``Mission`` objects (schema validation + the loader's ``check_mission``), never as YAML.
-Prints: success rate, separation breaches (truth under ``limits.min_separation_m``) and obstacle collisions (truth
+Prints: success rate, how many trials took off in altitude layers, separation breaches (truth under
+``limits.min_separation_m``, horizontal unless a pair is that far apart in altitude) and obstacle collisions (truth
 inside a collision radius), p50/p1 of each trial's minimum separation (and of the minimum while landing: a vehicle
 of the pair in PX4's AUTO.LAND), the per-trial p95 of the settled formation
 error (truth vs slots while the station reports the formation settled: mission running, settled after its last
@@ -52,7 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from groundstation.mission.check import check_mission
 from groundstation.mission.convert import flight_plan
-from groundstation.mission.plan import takeoff_clearance_m
+from groundstation.mission.plan import takeoff_layers
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import Mission, ObstacleSpec
 from groundstation.sim.lockstep import LockstepResult, run_lockstep
@@ -78,11 +79,11 @@ BASE: dict[str, Any] = {  # the demo's fleet, gains and limits (missions/demo.ya
     "limits": {"max_speed_mps": 4, "max_accel_mps2": 3, "min_separation_m": 1.5, "transition_s": 6,
                "separation_influence_m": 3},
 }  # fmt: skip
-# start layouts at least what ``check`` and the station demand (``takeoff_clearance_m`` of these limits:
-# min_separation_m + 2 takeoff_drift_m = 4 m): PX4's take-off holds each vehicle's *estimated* position and the truth
-# drifts with the estimate error, before the station steers anything (starts 2 m apart breached at 1.47 m, seed 2
-# trial 25; a row 3 m apart at 0.92 m)
-MIN_GAP_M = takeoff_clearance_m(flight_plan(Mission.model_validate({**BASE, "steps": ["takeoff"]})).limits)
+# start layouts at least 2 m apart, as the issue asks: vehicles closer than the take-off clearance
+# (``takeoff_clearance_m``: min_separation_m + 2 takeoff_drift_m = 4 m) take off in layers (``takeoff_layers``):
+# PX4's take-off holds each vehicle's *estimated* position and the truth drifts with the estimate error before the
+# station steers anything (starts 2 m apart at one altitude breached at 1.47 m, seed 2 trial 25)
+MIN_GAP_M = 2.0
 
 
 # -- random missions -----------------------------------------------------------------------------------------
@@ -273,6 +274,7 @@ def run_trial(trial: int, seed: int, loss_pct: float, response: str,
         "max_formation_error_m": result.max_formation_error_m, "landed_disarmed": result.landed_disarmed,
         "simulated_s": result.simulated_s, "wall_s": wall_s, "knob": plan["knob"], "lags_s": plan["lags_s"],
         "flown_lags_s": plan["flown_lags_s"],
+        "takeoff_layers": int(takeoff_layers(np.asarray(layout), flight_plan(mission).limits).max() + 1),
     }  # fmt: skip
 
 
@@ -313,6 +315,7 @@ def aggregate(trials: list[dict[str, Any]], wall_s: float, workers: int) -> dict
         "settled_hover_p95_m_median": _pct([t["settled_hover_p95_m"] for t in trials], 50),
         "believed_hover_p95_m_median": _pct([t["believed_hover_p95_m"] for t in trials], 50),
         "landed_disarmed": sum(t["landed_disarmed"] for t in trials),
+        "layered_takeoffs": sum(t["takeoff_layers"] > 1 for t in trials),
         "trial_wall_s_mean": statistics.fmean(t["wall_s"] for t in trials) if n else None,
         "trial_simulated_s_mean": statistics.fmean(t["simulated_s"] for t in trials) if n else None,
         "wall_s_per_trial": wall_s / n if n else None, "workers": workers, "wall_s": wall_s,
@@ -360,7 +363,8 @@ def main(argv: list[str] | None = None) -> None:
 
     f = figures
     print(f"{f['trials']} trials (seed {args.seed}, {args.loss:g} % loss, lag knob: {f['lag_knob']})")
-    print(f"  success rate {f['success_rate']:.0%}; landed and disarmed {f['landed_disarmed']}/{f['trials']}")
+    print(f"  success rate {f['success_rate']:.0%}; landed and disarmed {f['landed_disarmed']}/{f['trials']}; "
+          f"{f['layered_takeoffs']} took off in altitude layers (a start pair under the take-off clearance)")
     print(f"  separation breaches {f['separation_breaches']} (truth < limits.min_separation_m), obstacle "
           f"collisions {f['obstacle_collisions']} (truth inside a collision radius)")
     print(f"  min separation per trial: p50 {m(f['min_separation_p50_m'])}, p1 {m(f['min_separation_p1_m'])}, "

@@ -6,7 +6,8 @@ station primes its setpoints and switches to OFFBOARD).
 PX4 holds its *estimated* position there with a P loop (MPC_XY_P) over a velocity loop that flies the EKF's
 velocity, so the EKF's slowly varying velocity error moves the truth by about that error / MPC_XY_P plus the
 position error. ``limits.takeoff_drift_m`` (default 1.25 m) is this figure's p99; homes closer than
-``min_separation_m + 2 takeoff_drift_m`` do not take off (``mission.plan.takeoff_clearance_m``).
+``min_separation_m + 2 takeoff_drift_m`` (``mission.plan.takeoff_clearance_m``) do not take off to one altitude
+(``mission.plan.takeoff_layers``).
 
 Usage: python bench/takeoff_drift.py [--seeds N] [--workers W] [--json]
 Measured (50 seeds, 200 take-offs): p50 0.50 m, p95 1.03 m, p99 1.22 m, worst 1.37 m.

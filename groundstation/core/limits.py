@@ -94,6 +94,16 @@ def pairwise_distances(pos_m: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
 
 
+def separation_m(delta_ned_m: np.ndarray, vertical_m: float) -> np.ndarray:
+    """Separation (m) of pairs from their position differences (..., 3) NED metres: the horizontal distance, or,
+    for pairs whose altitudes differ by at least ``vertical_m``, the larger of that and the altitude difference
+    (a cylinder: a pair is closer than d only if it is within d horizontally and within ``vertical_m``, d <=
+    ``vertical_m``, vertically)."""
+    horizontal = np.hypot(delta_ned_m[..., 0], delta_ned_m[..., 1])
+    vertical = np.abs(delta_ned_m[..., 2])
+    return np.where(vertical >= vertical_m, np.maximum(horizontal, vertical), horizontal)
+
+
 def min_separation(pos_m: np.ndarray) -> float:
     """Smallest distance between two rows of ``pos_m`` (n, k); ``inf`` for fewer than two vehicles."""
     if pos_m.shape[0] < 2:

@@ -327,9 +327,11 @@ class SafetyFilter:
         vel_ne_mps: np.ndarray,
         u_des_ne_mps: np.ndarray,
         others: MovingBodies | None = None,
+        apart: np.ndarray | None = None,
     ) -> SafetyResult:
         """Safe commands for this tick from the measured positions (n, 2) m, velocities (n, 2) m/s (NaN rows:
-        unknown) and the desired commands (n, 2) m/s; ``others``: bodies to avoid."""
+        unknown) and the desired commands (n, 2) m/s; ``others``: bodies to avoid; ``apart`` (n, n) bool: pairs
+        kept apart otherwise (by altitude), constrained as any but left out of ``min_pair_distance_m``."""
         n, d = self.n, self.disc
         pos = np.asarray(pos_ne_m, dtype=float).reshape(n, 2)
         vel = np.asarray(vel_ne_mps, dtype=float).reshape(n, 2)
@@ -385,7 +387,7 @@ class SafetyFilter:
 
         # -- predicted figures of the plan sent --------------------------------------------------------------
         delta = u_c - ub_c
-        min_pair, pair = groups.min_pair(delta)
+        min_pair, pair = groups.min_pair(delta, apart)
         clearance = groups.min_clearance(delta)
         acc = ac_ref + self._qa[:, None] * (u.reshape(-1) - ub)
         acc_c = np.abs(acc.view(np.complex128)[:, known]) if known.any() else np.zeros(1)
@@ -707,7 +709,7 @@ class _Groups:
 
     # -- figures of the plan sent --
 
-    def min_pair(self, delta_u: np.ndarray) -> tuple[float, tuple[int, int] | None]:
+    def min_pair(self, delta_u: np.ndarray, apart: np.ndarray | None) -> tuple[float, tuple[int, int] | None]:
         if self.pair_lb is None or not self.pair_lb.size:
             return float("inf"), None
         q = self.f._q
@@ -716,12 +718,16 @@ class _Groups:
             dist = np.abs(delta + q[:, None] * (delta_u[ii] - delta_u[jj]))
             dnow = np.abs(self.now[ii] - self.now[jj])
             both = np.minimum(dist.min(axis=0), dnow)
+            if apart is not None:
+                both = np.where(apart[ii, jj], np.inf, both)
             k = int(np.argmin(both))
             if both[k] < best:
                 best, pair = float(both[k]), (int(ii[k]), int(jj[k]))
         off = ~self.pair_on
         if off.any():  # screened-out pairs: their lower bound (the plan is at least this far apart)
             lb = self.pair_lb[off] + self.pair_req + self.ext[self.pi[off]] + self.ext[self.pj[off]]
+            if apart is not None:
+                lb = np.where(apart[self.pi[off], self.pj[off]], np.inf, lb)
             k = int(np.argmin(lb))
             if lb[k] < best:
                 best, pair = float(lb[k]), (int(self.pi[off][k]), int(self.pj[off][k]))

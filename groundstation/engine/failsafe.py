@@ -12,7 +12,8 @@ Rules (each decision becomes one :class:`FailsafeAction`, which the station turn
 - geofence (polygon or circle, plus the altitude band of ``limits``): a vehicle whose position, carried forward
   by its measured or commanded velocity for the stopping lookahead, leaves the fence holds before it (a leader:
   everyone holds).
-- two vehicles in the air closer than ``limits.min_separation_m`` (in the formation or not: a held, dropped,
+- two vehicles in the air closer than ``limits.min_separation_m`` horizontally, their reported altitudes less than
+  ``mission.plan.vertical_clearance_m`` apart (in the formation or not: a held, dropped,
   landing or lost vehicle counts at its last known position), or predicted to come closer by the safety filter
   even on its braking plan (``core.safety``: the predicted closest approach, braking distance included, when the
   filter found no command that keeps the guarantee): whoever of the pair is in the formation stops (holds; with a
@@ -36,10 +37,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from groundstation.core.limits import breach_within, pairwise_distances
+from groundstation.core.limits import breach_within, separation_m
 from groundstation.engine.state import LinkStatus
 from groundstation.link.types import VehicleTelemetry
-from groundstation.mission.plan import FlightPlan
+from groundstation.mission.plan import FlightPlan, vertical_clearance_m
 
 FENCE_LOOKAHEAD_MARGIN_S = 0.5  # added to the time to brake from full speed
 # A noise-free vehicle (the emulator's ``fast`` profile) hovering reports the same values for ever; unchanged
@@ -76,6 +77,7 @@ class FailsafeMonitor:
 
     def __init__(self, plan: FlightPlan, ids: list[int], leaders: set[int]) -> None:
         self._limits = plan.limits
+        self._vertical_clearance_m = vertical_clearance_m(plan.limits)
         self._ids = ids
         self._leaders = leaders
         self.fence = plan.geofence
@@ -317,8 +319,10 @@ class FailsafeMonitor:
         if len(flying) < 2:
             self.min_separation_now_m = None
             return
-        dist = pairwise_distances(pos_ned_m[flying, :2])
+        pos = pos_ned_m[flying]
         iu = _pairs(len(flying))
+        dist = np.zeros((len(flying), len(flying)))
+        dist[iu] = separation_m(pos[iu[0]] - pos[iu[1]], self._vertical_clearance_m)
         self.min_separation_now_m = float(dist[iu].min())
         if formation_active:
             seen = self.min_separation_seen_m

@@ -5,8 +5,12 @@ feed-forward through the inverse of the vehicle model (the mission's ``vehicle:`
 measured positions (leaders: their slots; followers: the stress-weighted consensus), APF avoidance as velocities,
 speed-limited and rate-limited to the acceleration limit. Its gains are designed once from the vehicle model
 (``design_gains``). Vertical: a PI loop (``core.altitude``) on down toward the mission altitude above each vehicle's
-altitude zero (``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``).
-Yaw: the formation heading.
+altitude zero (``altitude_base_down_m``: its home or the shared origin, per the mission's ``altitude_reference``),
+plus the height of its take-off layer (``layer_up_m``, ``mission.plan.takeoff_layers``: vehicles that took off too
+close together for one altitude) until it is horizontally clear of every vehicle lower than it
+(``LAYER_CLEAR_M`` beyond the safety filter's pair distance, which the filter then keeps): it descends only where
+no one is below. Pairs whose reported altitudes differ by ``vertical_clearance_m`` are apart for the separation
+failsafes (the filter still separates them horizontally). Yaw: the formation heading.
 
 Two references: the mission's (mission time advances only while the mission runs), or a manual one built through
 the same generator when the operator starts a formation or switches shape outside a mission.
@@ -29,7 +33,14 @@ from groundstation.core.safety import MovingBodies, SafetyFilter, SafetyResult
 from groundstation.core.velocity_law import VelocityBlend, VelocityLaw
 from groundstation.engine.state import Obstacle
 from groundstation.errors import FormationError
-from groundstation.mission.plan import FlightPlan, FormationStep, GotoStep, HoldStep, Step
+from groundstation.mission.plan import (
+    FlightPlan,
+    FormationStep,
+    GotoStep,
+    HoldStep,
+    Step,
+    vertical_clearance_m,
+)
 from groundstation.mission.reference import Reference, ReferenceSample
 
 OTHER_RADIUS_M = 0.3  # uncertainty radius of a vehicle out of the formation, measured this tick
@@ -44,6 +55,7 @@ OTHER_EXTRAPOLATE_MAX_S = 1.0  # its last position is carried by its last veloci
 # there, at rest, growing at that rate, so the vehicles still in the formation make room gradually rather than at the
 # step of a wider body (which pushed them at 2.8 m/s)
 LAND_DRIFT_GROWTH_MPS = 0.5
+LAYER_CLEAR_M = 0.5  # a vehicle leaves its take-off layer this far beyond the filter's pair distance from all below
 SETTLE_S = 4.0  # time after a formation change (or the start) before its error counts as settled
 
 
@@ -90,6 +102,9 @@ class Guidance:
         self._assignment_text: tuple[object, str] = (None, "")  # (assignment, its text)
         # (N,) common-frame down of each vehicle's altitude zero (the station sets it; zeros: the shared origin)
         self.altitude_base_down_m = np.zeros(len(plan.fleet))
+        # (N,) metres above the mission altitude of each vehicle's take-off layer (the station sets it at take-off)
+        self.layer_up_m = np.zeros(len(plan.fleet))
+        self._vertical_clearance_m = vertical_clearance_m(plan.limits)
 
     def set_origin(self, origin: GeodeticOrigin | None) -> None:
         """Place the obstacles (lat/lon ones need the shared origin: the mission's, else the first home)."""
@@ -325,11 +340,31 @@ class Guidance:
             radius[on_land] += np.maximum(allowed, strayed)[lands]
         safety = self._safety_filter(active)
         others = MovingBodies(centre, moving, radius, np.where(lands[airborne], 0.0, safety.other_accel_mps2))
+        down = pos_ned_m[active, 2]
+        apart = np.abs(down[:, None] - down[None, :]) >= self._vertical_clearance_m
         result = safety(pos_ned_m[active, :2], vel_ned_mps[active, :2], cmd_ne[active],
-                        others if airborne.any() else None)  # fmt: skip
+                        others if airborne.any() else None, apart if apart.any() else None)  # fmt: skip
         out = cmd_ne.copy()
         out[active] = result.u_ne_mps
         return out, result
+
+    def target_down_m(self) -> np.ndarray:
+        """(N,) common-frame down (m) each vehicle's altitude loop holds it at: the mission altitude above its
+        altitude zero, plus its take-off layer while it is in one."""
+        return self.altitude_base_down_m - self.plan.altitude_m - self.layer_up_m
+
+    def _leave_layers(self, pos_ned_m: np.ndarray, rows: np.ndarray) -> None:
+        """Vehicles in the formation (``rows``) leave their take-off layer (``layer_up_m`` to 0: they descend to
+        the formation's altitude) once horizontally ``LAYER_CLEAR_M`` beyond the safety filter's pair distance
+        from every vehicle in the air in a lower layer (common NE frame, as measured this tick)."""
+        lim = self.plan.limits
+        need_m = lim.min_separation_m + lim.estimate_margin_m + LAYER_CLEAR_M
+        up = np.flatnonzero(rows & (self.layer_up_m > 0))
+        air = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5)
+        gaps = np.linalg.norm(pos_ned_m[up, None, :2] - pos_ned_m[None, :, :2], axis=-1)  # (up, N)
+        below = air[None, :] & (self.layer_up_m[None, :] < self.layer_up_m[up, None])
+        clear = ~(below & ~(gaps >= need_m)).any(axis=1)
+        self.layer_up_m[up[clear]] = 0.0
 
     def _landing_for_s(self, landing: np.ndarray, pos_ned_m: np.ndarray,
                        vel_ned_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
@@ -379,8 +414,10 @@ class Guidance:
         self._vel_cmd_ne = cmd_ne
         rows = active & known
         cmd_ne, safety = self._filtered(cmd_ne, pos_ned_m, vel_ned_mps, rows, age_s, landing)
+        if self.layer_up_m.any():
+            self._leave_layers(pos_ned_m, rows)
         down_m = pos_ned_m[:, 2]
-        alt_err_m = self.altitude_base_down_m - self.plan.altitude_m - down_m
+        alt_err_m = self.target_down_m() - down_m
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = cmd_ne
         vel[:, 2] = self._altitude.step(alt_err_m, dt_s, active)  # none where the altitude is unknown

@@ -47,7 +47,15 @@ from groundstation.link.types import (
     VehicleLinkSpec,
     VehicleTelemetry,
 )
-from groundstation.mission.plan import FlightPlan, start_problem
+from groundstation.mission.plan import (
+    TAKEOFF_REACHED_M,
+    FlightPlan,
+    layers_problem,
+    start_problem,
+    takeoff_clearance_m,
+    takeoff_layer_m,
+    takeoff_layers,
+)
 
 __all__ = ["Command", "MissionResult", "Station"]
 
@@ -55,7 +63,6 @@ EVENT_HISTORY = 200
 WATCHDOG_TICKS = 4  # the loop may miss this many periods before the watchdog stops everyone
 WATCHDOG_MIN_S = 0.2
 TAKEOFF_TIMEOUT_S = 30.0
-TAKEOFF_REACHED_M = 0.5  # take-off is done this close below its altitude (PX4 holds once its take-off is done)
 MIN_TAKEOFF_M = 1.0  # PX4's lowest take-off altitude above home
 MIN_POSITION_RATE_HZ = 20.0  # position stream requested from each vehicle, at least (more for faster loops)
 NO_ANSWER_RETRIES = 2
@@ -270,17 +277,35 @@ class Station:
 
     async def takeoff(self, system_id: int | None = None, altitude_m: float | None = None) -> None:
         """Take off to ``altitude_m`` (default: the mission altitude, above ``mission.altitude_reference``) and
-        return once there: each vehicle's height above its own home, which is what PX4's take-off flies."""
+        return once there: each vehicle's height above its own home, which is what PX4's take-off flies. Vehicles
+        too close together for one altitude go up in layers (``mission.plan.takeoff_layers``), the highest
+        first, each layer once the one above is up; the formation brings them down (``Guidance.layer_up_m``)."""
+        self._refuse_unless(Command.TAKEOFF, system_id)
         altitude = self.plan.altitude_m if altitude_m is None else altitude_m
+        limits = self.plan.limits
+        layers = takeoff_layers(self._positions()[:, :2], limits, START_TOLERANCE_M)
+        layer_m = takeoff_layer_m(limits)
+        targets = self._targets(system_id)
+        problem = layers_problem(layers[[self._ids.index(sid) for sid in targets]], altitude, limits)
+        if problem is not None:
+            self._refuse(Command.TAKEOFF, system_id, problem)
+        for sid in targets:
+            k = self._ids.index(sid)
+            self._guidance.layer_up_m[k] = layer_m * layers[k]
+        waves = sorted({int(layers[self._ids.index(sid)]) for sid in targets}, reverse=True)
 
         async def one(sid: int) -> None:
-            target_m = altitude - self._ground_up_m(sid)  # above this vehicle's home
+            up_m = altitude + self._guidance.layer_up_m[self._ids.index(sid)]
+            target_m = up_m - self._ground_up_m(sid)  # above this vehicle's home
             if target_m < MIN_TAKEOFF_M:
                 raise CommandRefused(
                     f"take-off altitude {altitude:g} m above {self._reference_name()} is only {target_m:.1f} m "
                     f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command=Command.TAKEOFF)
             on_ground = self.link.telemetry(sid).pos_ned_m
             self._homes_ne_m[self._ids.index(sid)] = np.nan if on_ground is None else on_ground[:2]
+            if layers[self._ids.index(sid)] != waves[0]:  # it waited armed on the ground, and PX4 disarms after
+                await self._disarm_if_armed(sid)  # COM_DISARM_PRFLT (10 s): arm it again, then take off at once
+                await self._arm_from_hold(sid)
             await self.link.takeoff(sid, target_m)
             await self.link.wait_until(
                 lambda t: t.in_air and t.flight_mode != "TAKEOFF" and t.height_m is not None
@@ -290,7 +315,15 @@ class Station:
                 f"reach {target_m:.3g} m above its home and hold",
             )
 
-        await self._each(Command.TAKEOFF, system_id, one, done=f"at {altitude:g} m above {self._reference_name()}")
+        if len(waves) > 1:
+            heights = ", then ".join(f"{_plural_ids([i for i in targets if layers[self._ids.index(i)] == k])} to "
+                                     f"{altitude + k * layer_m:g} m" for k in waves)  # fmt: skip
+            self._emit("command", f"take-off in {len(waves)} layers {layer_m:g} m apart (homes closer than "
+                       f"{takeoff_clearance_m(limits):g} m): {heights}")  # fmt: skip
+        for layer in waves:
+            ids = None if len(waves) == 1 else [sid for sid in targets if layers[self._ids.index(sid)] == layer]
+            await self._each(Command.TAKEOFF, system_id, one, checked=True, ids=ids,
+                             done=f"at {altitude + layer * layer_m:g} m above {self._reference_name()}")
 
     def _reference_name(self) -> str:
         return "their homes" if self.plan.altitude_reference == "home" else "the origin"
@@ -740,12 +773,17 @@ class Station:
             await asyncio.sleep(self._loop.period_s)
 
     def _settle_error_m(self) -> float | None:
-        """Largest slot error of the vehicles flying in the formation at the last tick (None: none known)."""
+        """Largest error of the vehicles flying in the formation at the last tick: horizontal, to its slot, or
+        vertical, to the formation's altitude (a vehicle in or coming down from its take-off layer, a climb to
+        the mission altitude); None: none known."""
         errors = self._frame.slot_error_m
         if errors is None:
             return None
         active = np.array([i in self._streaming for i in self._ids])
-        return max_finite(errors[active]) if active.any() else None
+        if not active.any():
+            return None
+        height_m = np.abs(self._positions()[:, 2] - self._guidance.target_down_m() - self._guidance.layer_up_m)
+        return max_finite(np.concatenate((errors[active], height_m[active])))
 
     async def wait_reference_step(self, index: int, state: Callable[[], str]) -> None:
         """Until mission time passes the end of step ``index`` (mission time runs only while not paused)."""

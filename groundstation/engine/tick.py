@@ -139,7 +139,11 @@ class ControlTick:
                              for k, i in enumerate(ids)])  # fmt: skip
             landing = np.array([i in tick.landing or ((t := telemetry.get(i)) is not None and t.flight_mode == "LAND")
                                 for i in ids])  # fmt: skip
+            layered = self.guidance.layer_up_m > 0
             out = self.guidance.step(dt, pos, vel, active, advance=tick.advancing, age_s=ages, landing=landing)
+            events += [TickEvent("formation", f"vehicle {ids[k]} is clear of the vehicles below: it leaves its take-off "
+                                 "layer for the formation's altitude", ids[k])
+                       for k in np.flatnonzero(layered & (self.guidance.layer_up_m == 0))]  # fmt: skip
             cmd = out.vel_ned_mps.copy()
             if out.safety is not None:
                 pair = out.safety.closest_pair

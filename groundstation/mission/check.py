@@ -3,8 +3,8 @@
 Fleet (unique ids and ports, leaders), step order (take off before moving), speeds and altitudes within the
 limits, what PX4 flies (speed, acceleration, a designable position loop; not for ``offline_only`` missions),
 formations feasible for the fleet (``core.make_formation``'s own FormationError text), the start positions (the
-emulator's layout: apart and clear of the obstacles, ``start_problem``, which the station also asks of the real
-positions before it arms), and the whole planned reference from those starts, as ``fly`` builds it: slots apart
+emulator's layout: apart, take-off layers under the ceiling and clear of the obstacles, ``start_problem``, which
+the station also asks of the real positions before it arms), and the whole planned reference from those starts, as ``fly`` builds it: slots apart
 through every change, leader slots clear of the collision radii plus ``limits.obstacle_margin_m``, follower slots
 outside them, every slot inside the geofence.
 """
@@ -77,8 +77,8 @@ def check_mission(mission: Mission) -> list[Issue]:
     return [*_path(mission, reference, obstacles, first)]
 
 
-START_EXPECTED = ("start positions limits.min_separation_m + 2 x limits.takeoff_drift_m apart (at least "
-                  "limits.min_separation_m + limits.estimate_margin_m) and clear of every obstacle")
+START_EXPECTED = ("start positions at least limits.min_separation_m apart, their take-off layers under "
+                  "limits.max_altitude_m, and clear of every obstacle")
 
 
 def _start_layouts(mission: Mission) -> list[tuple[Loc, np.ndarray]]:

@@ -17,6 +17,7 @@ import numpy as np
 
 from groundstation.core import ControlParams, GeodeticOrigin, Geofence, Obstacles, geodetic_to_ned
 from groundstation.core.formation import Role
+from groundstation.core.limits import landing_waves
 from groundstation.core.vehicle_model import VehicleModel
 from groundstation.core.velocity_law import VelocityGains, design_gains
 from groundstation.errors import MissionError
@@ -161,6 +162,12 @@ class FlightPlan:
         return tuple(v.system_id for v in self.fleet)
 
     @property
+    def takeoff_altitude_max_m(self) -> float:
+        """The highest altitude (m, above ``altitude_reference``) a take-off of this plan climbs to (layer 0)."""
+        steps = [st.altitude_m for st in self.steps if isinstance(st, TakeoffStep) and st.altitude_m is not None]
+        return max([self.altitude_m, *steps])
+
+    @property
     def leader_indices(self) -> tuple[int, ...]:
         """Slots (0-based fleet indices) of the leaders."""
         return tuple(i for i, v in enumerate(self.fleet) if v.role is Role.LEADER)
@@ -209,35 +216,81 @@ def place_obstacles(obstacles: tuple[PlannedObstacle, ...], origin: GeodeticOrig
     )
 
 
+# a vehicle's reported altitude is within this of its true altitude (``../shared/px4-sitl``: two vehicles hovering at
+# 2.54 m true reported 2.70 and 2.16 m; sim_stub's estimate model stays within ~1 m)
+ALTITUDE_ERROR_M = 1.0
+TAKEOFF_REACHED_M = 0.5  # a take-off is done this close below its altitude (PX4 holds once its take-off is done)
+
+
 def takeoff_clearance_m(limits: SafetyLimits) -> float:
-    """Distance (m) two vehicles' homes need for a take-off together: ``min_separation_m + 2 takeoff_drift_m``
-    (PX4's AUTO.TAKEOFF and the hold after it, which the station cannot steer, carry each one up to
-    ``takeoff_drift_m`` from its home by truth), and at least ``min_separation_m + estimate_margin_m``, the
+    """Distance (m) two vehicles' homes need to take off to the same altitude: ``min_separation_m + 2
+    takeoff_drift_m`` (PX4's AUTO.TAKEOFF and the hold after it, which the station cannot steer, carry each one up
+    to ``takeoff_drift_m`` from its home by truth), and at least ``min_separation_m + estimate_margin_m``, the
     distance the safety filter keeps once the formation flies. With the estimate margin alone (3 m), 4 of 60 demos
     from a row 3 m apart came below the minimum separation by truth (worst 0.92 m, at the end of the climb), one
-    of 40 from 3.5 m (1.42 m); from 4 m, none of 40 (worst 1.80 m)."""
+    of 40 from 3.5 m (1.42 m); from 4 m, none of 40 (worst 1.80 m). Closer vehicles take off to different
+    altitudes (:func:`takeoff_layers`)."""
     return max(limits.min_separation_m + 2.0 * limits.takeoff_drift_m,
                limits.min_separation_m + limits.estimate_margin_m)
+
+
+def vertical_clearance_m(limits: SafetyLimits) -> float:
+    """Difference (m) of reported altitudes at which two vehicles are apart whatever their horizontal distance:
+    ``min_separation_m`` plus both altitude errors (``ALTITUDE_ERROR_M`` each)."""
+    return limits.min_separation_m + 2.0 * ALTITUDE_ERROR_M
+
+
+def takeoff_layer_m(limits: SafetyLimits) -> float:
+    """Height (m) between two take-off layers: :func:`vertical_clearance_m` plus the take-off's tolerance."""
+    return vertical_clearance_m(limits) + TAKEOFF_REACHED_M
+
+
+def takeoff_layers(positions_ne_m: np.ndarray, limits: SafetyLimits, tolerance_m: float = 0.0) -> np.ndarray:
+    """(n,) take-off layer of each vehicle (0: the take-off altitude, k: ``k takeoff_layer_m`` above it) from its
+    position on the ground (n, 2) NE metres: vehicles closer than :func:`takeoff_clearance_m` (less
+    ``tolerance_m``, as :func:`start_problem`'s) are in different layers, as ``core.limits.landing_waves`` groups
+    them (greedy in fleet order; an unknown position has a layer of its own). Higher layers take off first, so no
+    climb passes a vehicle already up; once the formation flies, a vehicle leaves its layer when it is
+    horizontally clear of every vehicle below (``engine.guidance``)."""
+    pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
+    layers = np.zeros(len(pos), dtype=int)
+    for k, wave in enumerate(landing_waves(pos, takeoff_clearance_m(limits) - tolerance_m)):
+        layers[wave] = k
+    return layers
+
+
+def layers_problem(layers: np.ndarray, altitude_m: float, limits: SafetyLimits) -> str | None:
+    """Why take-off ``layers`` (:func:`takeoff_layers`) above ``altitude_m`` cannot be flown (the top one above
+    ``limits.max_altitude_m``), or None."""
+    top = int(layers.max(initial=0))
+    top_m = altitude_m + top * takeoff_layer_m(limits)
+    if top_m <= limits.max_altitude_m:
+        return None
+    return (f"vehicles closer than {takeoff_clearance_m(limits):g} m (what a take-off to one altitude needs) take off "
+            f"in {top + 1} layers {takeoff_layer_m(limits):g} m apart, up to {top_m:g} m: above "
+            f"limits.max_altitude_m ({limits.max_altitude_m:g} m); move them apart or lower the altitude")
 
 
 def start_problem(plan: FlightPlan, positions_ne_m: np.ndarray, obstacles: Obstacles,
                   tolerance_m: float = 0.0) -> str | None:
     """Why the fleet cannot take off from ``positions_ne_m`` (n, 2) NE metres (fleet order; NaN rows unknown):
-    two vehicles closer than :func:`takeoff_clearance_m`, or one within an obstacle's collision radius plus
+    two vehicles closer than ``limits.min_separation_m``, take-off layers (:func:`takeoff_layers`) that would
+    climb above ``limits.max_altitude_m``, or one vehicle within an obstacle's collision radius plus
     ``limits.obstacle_margin_m``; None when it can. ``check`` asks it of the emulator's layout, the station of the
     vehicles' real positions before it arms. ``tolerance_m``: measured positions (the station's) may fall short of
     the pair distance by this much (GPS scatter at rest)."""
     pos = np.asarray(positions_ne_m, dtype=float).reshape(-1, 2)
-    ids = plan.system_ids
-    need = takeoff_clearance_m(plan.limits)
+    ids, lim = plan.system_ids, plan.limits
     i, j = np.triu_indices(len(pos), 1)
     gaps = np.linalg.norm(pos[i] - pos[j], axis=1)
-    close = np.flatnonzero(gaps < need - tolerance_m)
+    close = np.flatnonzero(gaps < lim.min_separation_m - tolerance_m)
     if close.size:
         k = close[np.argmin(gaps[close])]
-        return (f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart, less than the {need:g} m a "
-                "take-off needs (limits.min_separation_m + 2 x limits.takeoff_drift_m: PX4's take-off and hold "
-                "stray with its estimate); move them apart")
+        return (f"vehicles {ids[i[k]]} and {ids[j[k]]} start {gaps[k]:.2f} m apart, closer than "
+                f"limits.min_separation_m ({lim.min_separation_m:g} m); move them apart")
+    problem = layers_problem(takeoff_layers(pos, lim, tolerance_m), plan.takeoff_altitude_max_m, lim)
+    if problem is not None:
+        return problem
     if len(obstacles.centers_ne_m):
         gap = np.linalg.norm(pos[:, None, :] - obstacles.centers_ne_m, axis=-1)
         inside = np.argwhere(gap < obstacles.collision_radius_m + plan.limits.obstacle_margin_m)

@@ -37,6 +37,7 @@ from typing import Any, Self
 import numpy as np
 
 from groundstation.core.frames import GeodeticOrigin, geodetic_to_ned
+from groundstation.core.limits import separation_m
 from groundstation.engine.state import Event, MissionResult
 from groundstation.engine.station import Station
 from groundstation.errors import GroundStationError
@@ -78,7 +79,9 @@ class LockstepResult:
 
     mission: MissionResult
     seed: int
-    min_separation_m: float  # closest two flying vehicles, truth at TRUTH_HZ (inf: never two flying)
+    # closest two flying vehicles, truth at TRUTH_HZ (inf: never two flying): horizontal distance, or the altitude
+    # difference where that is larger and at least the minimum separation (core.limits.separation_m)
+    min_separation_m: float
     min_landing_separation_m: float  # the same while at least one of the two is in AUTO.LAND (inf: never)
     min_obstacle_clearance_m: float  # closest flying vehicle to a collision radius (negative = inside; inf: none)
     max_formation_error_m: float | None  # largest truth-to-slot distance while flying in formation
@@ -403,7 +406,8 @@ class Lockstep:
                            for row in self._truth], dtype=bool).reshape(len(t), n)  # fmt: skip
         ne = pos[:, :, :2]
         iu = np.triu_indices(n, 1)
-        gaps = np.linalg.norm(ne[:, iu[0]] - ne[:, iu[1]], axis=-1)  # (T, pairs)
+        # (T, pairs): horizontal, unless a pair is a minimum separation apart in altitude (take-off layers)
+        gaps = separation_m(pos[:, iu[0]] - pos[:, iu[1]], self.mission.limits.min_separation_m)
         both = flying[:, iu[0]] & flying[:, iu[1]]
         min_sep = float(gaps[both].min()) if both.any() else math.inf
         landing = np.array([[v.mode == "AUTO.LAND" for v in row] for row in self._truth], dtype=bool).reshape(len(t), n)

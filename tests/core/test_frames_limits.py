@@ -13,7 +13,7 @@ from groundstation.core import (
     ned_to_geodetic,
     pairwise_distances,
 )
-from groundstation.core.limits import landing_waves, px4_land_point_ne
+from groundstation.core.limits import landing_waves, px4_land_point_ne, separation_m
 from groundstation.errors import FormationError
 
 ORIGIN = GeodeticOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL default home
@@ -72,6 +72,12 @@ def test_pairwise_distances_and_min_separation():
     assert np.allclose(pairwise_distances(pos), [[0, 5, 10], [5, 0, np.hypot(3, 6)], [10, np.hypot(3, 6), 0]])
     assert min_separation(pos) == pytest.approx(5.0)
     assert min_separation(pos[:1]) == float("inf")
+
+
+def test_separation_is_horizontal_unless_the_altitudes_differ_by_the_vertical_clearance():
+    delta = np.array([[3.0, 4.0, 0.5], [1.0, 0.0, 3.9], [1.0, 0.0, -4.0], [6.0, 0.0, 4.0]])
+    assert np.allclose(separation_m(delta, 4.0), [5.0, 1.0, 4.0, 6.0])
+    assert separation_m(delta[None], 4.0).shape == (1, 4)
 
 
 def test_landing_waves_keep_every_pair_of_a_wave_the_clearance_apart():

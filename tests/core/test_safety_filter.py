@@ -194,6 +194,20 @@ def test_predicted_closest_approach_warns_before_a_breach() -> None:
     assert pair_f == (0, 1) and d_f < MIN_SEP
 
 
+def test_a_pair_apart_in_altitude_is_still_separated_but_not_reported_as_closest() -> None:
+    """Take-off layers: two vehicles 1 m apart horizontally, one above the other, are pushed apart as any pair,
+    and the closest pair reported (what the separation failsafe acts on) is the closest of the others."""
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 6.0]])
+    still = np.zeros((3, 2))
+    apart = np.zeros((3, 3), dtype=bool)
+    apart[0, 1] = apart[1, 0] = True
+    r = SafetyFilter(3, FILTER_MODEL, DT, min_separation_m=MIN_SEP)(pos, still, still, apart=apart)
+    assert r.u_ne_mps[1, 0] - r.u_ne_mps[0, 0] > 0.5  # they separate
+    assert r.closest_pair in ((0, 2), (1, 2)) and r.min_pair_distance_m > 5.0
+    plain = SafetyFilter(3, FILTER_MODEL, DT, min_separation_m=MIN_SEP)(pos, still, still)
+    assert plain.closest_pair == (0, 1) and plain.min_pair_distance_m < MIN_SEP
+
+
 # -- closed-loop encounters ---------------------------------------------------------------------------------
 
 

@@ -14,9 +14,9 @@ import yaml
 
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
-from groundstation.mission.plan import takeoff_clearance_m
+from groundstation.mission.plan import ALTITUDE_ERROR_M, takeoff_clearance_m, takeoff_layer_m
 from groundstation.mission.schema import Mission
-from groundstation.sim.lockstep import CONNECT_TIMEOUT_S, Lockstep, run_lockstep
+from groundstation.sim.lockstep import CONNECT_TIMEOUT_S, TRUTH_HZ, Lockstep, run_lockstep
 from groundstation.sim.virtual_loop import run_virtual
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,10 +57,29 @@ def test_the_demo_from_a_row_at_the_takeoff_clearance(seed: int) -> None:
     judged(run_lockstep(DEMO, seed=seed, response="px4", layout_ne_m=row))
 
 
-def test_a_row_3_m_apart_is_refused_before_anything_arms() -> None:
-    result = run_lockstep(DEMO, seed=12, response="px4", layout_ne_m=[(0.0, 3.0 * i) for i in range(4)])
+@pytest.mark.parametrize("seed", range(12, 16))
+def test_the_demo_from_a_row_3_m_apart_takes_off_in_layers_and_flies_at_one_altitude(seed: int) -> None:
+    """Four vehicles in a row 3 m apart, closer than a take-off to one altitude allows (from 3 m, 4 of 60 seeds
+    breached, down to 0.92 m): vehicles 2 and 4 climb to a layer above (9 m), then 1 and 3 to the mission's 5 m;
+    in formation each upper one comes down once it is clear of those below. By truth, no pair comes within the
+    minimum separation both horizontally and vertically, and the formation ends up at one altitude."""
+    result = run_lockstep(DEMO, seed=seed, response="px4", layout_ne_m=[(0.0, 3.0 * i) for i in range(4)])
+    judged(result)
+    heights = -result.truth_pos_ned_m[:, :, 2]
+    layer_m = takeoff_layer_m(flight_plan(DEMO).limits)
+    assert heights[:, [1, 3]].max() > DEMO.altitude_m + layer_m - 1.0 > heights[:, [0, 2]].max(), heights.max(axis=0)
+    assert any(f"at {DEMO.altitude_m + layer_m:g} m above their homes" in e.text for e in result.events)
+    down = np.flatnonzero(heights.max(axis=1) > DEMO.altitude_m + 2.5)[-1]  # the last vehicle left its layer
+    landing = down + np.argmax(heights[down:].min(axis=1) < DEMO.altitude_m - 1.0)  # the first one lands
+    assert landing - down > 30 * TRUTH_HZ, (down, landing)  # most of the mission flies at one altitude
+    level = heights[down + int(5 * TRUTH_HZ):landing - int(2 * TRUTH_HZ)]  # after its descent, before the landing
+    assert np.ptp(level, axis=1).max() < 2.0 * ALTITUDE_ERROR_M  # within the altitude estimates' errors
+
+
+def test_a_row_closer_than_the_minimum_separation_is_refused_before_anything_arms() -> None:
+    result = run_lockstep(DEMO, seed=12, response="px4", layout_ne_m=[(0.0, 1.2 * i) for i in range(4)])
     assert not result.ok
-    assert "start 3.00 m apart" in result.mission.reason and "takeoff_drift_m" in result.mission.reason
+    assert "start 1.20 m apart" in result.mission.reason and "min_separation_m" in result.mission.reason
     assert result.final_truth and not any(t.armed or not t.landed for t in result.final_truth)
 
 

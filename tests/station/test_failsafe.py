@@ -82,6 +82,18 @@ def test_two_followers_too_close_stop_as_a_pair_and_a_leader_stops_all(monitor) 
     assert monitor.min_separation_now_m == pytest.approx(1.0)
 
 
+def test_a_pair_a_take_off_layer_apart_in_altitude_is_not_too_close(monitor) -> None:
+    """Over each other, 4 m apart in reported altitude (a take-off layer): apart; 3 m (under the minimum separation
+    plus both vehicles' 1 m altitude errors): too close."""
+    layered = SQUARE.copy()
+    layered[3] = [-5.0, 1.0, -9.0]
+    assert tick(monitor, 10.0, pos=layered) == []
+    assert monitor.min_separation_now_m == pytest.approx(4.0)
+    layered[3, 2] = -8.0
+    (action,) = tick(monitor, 10.1, pos=layered)
+    assert action.kind == "hold_all" and "vehicles 3 and 4 1.00 m apart" in action.text
+
+
 def test_a_leader_heading_for_the_fence_holds_everyone_before_it(monitor) -> None:
     tick(monitor, 10.0)
     pos = SQUARE + [24.0, 0.0, 0.0]  # the front row 6 m before the north fence at 30 m

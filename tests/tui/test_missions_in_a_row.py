@@ -30,7 +30,8 @@ SHORT = "[takeoff, {formation: square}, {hold: 3}, land]"  # what matters is the
 GROUND_ALT_M = (0.0, -4.0, 5.0, 3.0)  # each home's altitude above the first one's
 HEIGHT_TOL_M = 2.0  # true height above its own ground, median over the hold
 # the second flight takes off from where the first landed: a 6 m square lands its neighbours as close as 4.26 m
-# (PX4's landing drift), under the 4.5 m take-off clearance of the default limits, and the station refused it
+# (PX4's landing drift), under the 4.5 m take-off clearance of the default limits: they would take off in altitude
+# layers, and this test is about each vehicle's height above its own home at one altitude
 SQUARE_M = 8.0
 
 

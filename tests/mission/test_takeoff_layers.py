@@ -1,0 +1,51 @@
+"""Take-off layers: vehicles too close for one take-off altitude go up to different ones, and a start the layers
+cannot make safe (closer than the minimum separation, or layers above the ceiling) is refused with the reason."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.core.limits import pairwise_distances
+from groundstation.mission.convert import flight_plan
+from groundstation.mission.loader import load_mission
+from groundstation.mission.plan import start_problem, takeoff_clearance_m, takeoff_layer_m, takeoff_layers
+
+PLAN = flight_plan(load_mission(Path(__file__).parents[2] / "missions" / "demo.yaml"))
+LIMITS = PLAN.limits
+
+
+@pytest.mark.parametrize("layout", [
+    [(0.0, 3.0 * i) for i in range(4)],  # a row 3 m apart
+    [(0.0, 0.0), (0.0, 2.0), (2.0, 0.0), (2.0, 2.0)],  # a 2 m square: everyone too close to everyone
+    [(0.0, 0.0), (0.0, 4.5), (0.0, 9.0), (2.0, 2.0)],  # one vehicle between two clear ones
+])  # fmt: skip
+def test_vehicles_closer_than_the_clearance_take_off_in_different_layers(layout) -> None:
+    pos = np.array(layout)
+    layers = takeoff_layers(pos, LIMITS)
+    close = pairwise_distances(pos) < takeoff_clearance_m(LIMITS)
+    np.fill_diagonal(close, False)
+    assert not (close & (layers[:, None] == layers[None, :])).any(), layers
+    assert set(layers.tolist()) == set(range(layers.max() + 1))  # no empty layer: no needless height
+
+
+def test_a_row_at_the_clearance_is_one_layer_and_a_3_m_row_two() -> None:
+    assert takeoff_layers(np.array([(0.0, 4.0 * i) for i in range(4)]), LIMITS).tolist() == [0, 0, 0, 0]
+    assert takeoff_layers(np.array([(0.0, 3.0 * i) for i in range(4)]), LIMITS).tolist() == [0, 1, 0, 1]
+    # measured positions at rest scatter: a row laid out at the clearance stays one layer within the tolerance
+    assert takeoff_layers(np.array([(0.0, 3.9 * i) for i in range(4)]), LIMITS, 0.2).tolist() == [0, 0, 0, 0]
+    assert takeoff_layer_m(LIMITS) >= LIMITS.min_separation_m + 2.0
+
+
+def test_the_starts_the_layers_cannot_make_safe_are_refused_with_the_reason() -> None:
+    obstacles = PLAN.obstacles_ne()
+    assert start_problem(PLAN, np.array([(0.0, 3.0 * i) for i in range(4)]), obstacles) is None
+    problem = start_problem(PLAN, np.array([(0.0, 0.0), (0.0, 1.0), (20.0, 0.0), (20.0, 8.0)]), obstacles)
+    assert problem is not None and "vehicles 1 and 2 start 1.00 m apart" in problem and "min_separation_m" in problem
+    low = replace(PLAN, limits=replace(LIMITS, max_altitude_m=10.0))
+    square = np.array([(0.0, 0.0), (0.0, 2.0), (2.0, 0.0), (2.0, 2.0)])  # 4 layers: up to 5 + 3 x 4 = 17 m
+    problem = start_problem(low, square, obstacles)
+    assert problem is not None and "4 layers" in problem and "17 m" in problem and "max_altitude_m" in problem
