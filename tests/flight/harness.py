@@ -17,6 +17,7 @@ from typing import Self
 
 import numpy as np
 
+from groundstation.core.limits import separation_m
 from groundstation.engine.state import StationSnapshot
 from groundstation.engine.station import Station
 from groundstation.headless import with_gcs_ports
@@ -155,13 +156,15 @@ class Flight:
     # -- judgments on truth ------------------------------------------------------------------------------
 
     def min_pair_distance_m(self) -> float:
-        """Smallest horizontal distance between two flying vehicles over the recorded flight."""
+        """Smallest separation between two flying vehicles over the recorded flight: horizontal, unless the pair is
+        the minimum separation apart in altitude (``core.limits.separation_m``, as the lockstep judges it)."""
         best = np.inf
         for s in self.samples:
-            pos = s.pos_ne_m[s.flying]
+            pos = np.array([t.pos_ned_m for t in s.truth])[s.flying]
             if len(pos) >= 2:
-                d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-                best = min(best, float(d[np.triu_indices(len(pos), 1)].min()))
+                i, j = np.triu_indices(len(pos), 1)
+                d = separation_m(pos[i] - pos[j], self.mission.limits.min_separation_m)
+                best = min(best, float(d.min()))
         return best
 
     def min_obstacle_clearance_m(self) -> float:
