@@ -2,9 +2,10 @@
 
 Fed every control tick with the measured velocities and the commands sent (common NE frame, m/s); the estimate
 (first-order lag and gain, ``core.response_estimate``) goes to the flight log and the TUI, and a vehicle whose
-response differs from the model enough to matter for the gains and the safety filter's predictions gets one
-warning (repeated only after it came back well within range: a hysteresis band, so an estimate hovering at a
-threshold does not repeat it every few ticks).
+response differs from the model enough to matter for the gains and the safety filter's predictions, for long
+enough (``PERSIST_SAMPLES``: not the fit's first excursions while it converges), gets one warning (repeated only
+after it came back well within range: a hysteresis band, so an estimate hovering at a threshold does not repeat
+it every few ticks).
 """
 
 from __future__ import annotations
@@ -18,6 +19,10 @@ LAG_RATIO_WARN = 1.5  # estimated lag more than 1.5x (or less than 1/1.5 of) the
 GAIN_DIFF_WARN = 0.3  # steady-state gain off by more than this: warn
 REARM_FRACTION = 0.6  # a warned vehicle is warned again only after lag ratio and gain came back within 60 % of
 # those bands (lag ratio within 1.3x, gain within 0.18)
+# an excursion (from leaving the bands until back within 60 % of them) warns once it has lasted this many of the
+# vehicle's informative ticks (5 s at 20 Hz): while the fit converges it strays for ~40 (stock vehicles from a row
+# 3 m apart, whose first seconds are sharp separation manoeuvres: 7 of 10 demos warned, lag 2-3.5 s, gain 0.9-2)
+PERSIST_SAMPLES = 100
 
 
 class ResponseMonitor:
@@ -28,6 +33,7 @@ class ResponseMonitor:
         self._estimator = ResponseEstimator(len(ids), dt_s)
         self.model_lag_s, self.model_gain = model_reference(model, dt_s)
         self._warned = np.zeros(len(ids), dtype=bool)
+        self._excursion_from = np.full(len(ids), -1)  # informative ticks when the excursion began (-1: none)
         self.latest = self._estimator.estimate()  # as of the last update (read by every tick's frame)
         self._judged = -1  # the estimator's update count the warnings were last judged on
 
@@ -41,6 +47,10 @@ class ResponseMonitor:
         ratio = est.lag_s / self.model_lag_s
         off = self._outside(ratio, est.gain, 1.0) & np.isfinite(ratio)
         back = ~self._outside(ratio, est.gain, REARM_FRACTION) & np.isfinite(ratio)
+        began = self._excursion_from
+        began = np.where(back | ~np.isfinite(ratio), -1, np.where((began < 0) & off, est.samples, began))
+        self._excursion_from = began
+        off &= (began >= 0) & (est.samples - began >= PERSIST_SAMPLES)  # outside now, after a lasting excursion
         warnings = []
         for k in np.flatnonzero(off & ~self._warned):
             warnings.append((self._ids[k], (

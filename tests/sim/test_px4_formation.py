@@ -65,6 +65,7 @@ def test_the_demo_from_a_row_3_m_apart_takes_off_in_layers_and_flies_at_one_alti
     minimum separation both horizontally and vertically, and the formation ends up at one altitude."""
     result = run_lockstep(DEMO, seed=seed, response="px4", layout_ne_m=[(0.0, 3.0 * i) for i in range(4)])
     judged(result)
+    assert not [e.text for e in result.events if "responds unlike" in e.text]  # stock vehicles, sharp start
     heights = -result.truth_pos_ned_m[:, :, 2]
     layer_m = takeoff_layer_m(flight_plan(DEMO).limits)
     assert heights[:, [1, 3]].max() > DEMO.altitude_m + layer_m - 1.0 > heights[:, [0, 2]].max(), heights.max(axis=0)
@@ -74,6 +75,13 @@ def test_the_demo_from_a_row_3_m_apart_takes_off_in_layers_and_flies_at_one_alti
     assert landing - down > 30 * TRUTH_HZ, (down, landing)  # most of the mission flies at one altitude
     level = heights[down + int(5 * TRUTH_HZ):landing - int(2 * TRUTH_HZ)]  # after its descent, before the landing
     assert np.ptp(level, axis=1).max() < 2.0 * ALTITUDE_ERROR_M  # within the altitude estimates' errors
+
+
+@pytest.mark.parametrize("vel_p_acc", [0.82, 6.4])  # MPC_XY_VEL_P_ACC for a 2.0 s / 0.4 s lag (stock 1.8: 1.07 s)
+def test_a_vehicle_responding_unlike_the_model_is_warned_of_and_only_it(vel_p_acc: float) -> None:
+    result = run_lockstep(DEMO, seed=12, response="px4", vehicle_params={4: {"MPC_XY_VEL_P_ACC": vel_p_acc}})
+    warned = {e.system_id for e in result.events if "responds unlike the vehicle model" in e.text}
+    assert warned == {4}, [e.text for e in result.events if e.level != "info"]
 
 
 def test_a_row_closer_than_the_minimum_separation_is_refused_before_anything_arms() -> None:
