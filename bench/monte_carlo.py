@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -275,6 +276,7 @@ def run_trial(trial: int, seed: int, loss_pct: float, response: str,
         "simulated_s": result.simulated_s, "wall_s": wall_s, "knob": plan["knob"], "lags_s": plan["lags_s"],
         "flown_lags_s": plan["flown_lags_s"],
         "takeoff_layers": int(takeoff_layers(np.asarray(layout), flight_plan(mission).limits).max() + 1),
+        "start_min_gap_m": float(pdist(np.asarray(layout)).min()),
     }  # fmt: skip
 
 
@@ -316,6 +318,7 @@ def aggregate(trials: list[dict[str, Any]], wall_s: float, workers: int) -> dict
         "believed_hover_p95_m_median": _pct([t["believed_hover_p95_m"] for t in trials], 50),
         "landed_disarmed": sum(t["landed_disarmed"] for t in trials),
         "layered_takeoffs": sum(t["takeoff_layers"] > 1 for t in trials),
+        "start_min_gap_min_m": min((t["start_min_gap_m"] for t in trials), default=None),
         "trial_wall_s_mean": statistics.fmean(t["wall_s"] for t in trials) if n else None,
         "trial_simulated_s_mean": statistics.fmean(t["simulated_s"] for t in trials) if n else None,
         "wall_s_per_trial": wall_s / n if n else None, "workers": workers, "wall_s": wall_s,
@@ -364,7 +367,8 @@ def main(argv: list[str] | None = None) -> None:
     f = figures
     print(f"{f['trials']} trials (seed {args.seed}, {args.loss:g} % loss, lag knob: {f['lag_knob']})")
     print(f"  success rate {f['success_rate']:.0%}; landed and disarmed {f['landed_disarmed']}/{f['trials']}; "
-          f"{f['layered_takeoffs']} took off in altitude layers (a start pair under the take-off clearance)")
+          f"{f['layered_takeoffs']} took off in altitude layers (a start pair under the take-off clearance); "
+          f"closest start pair {m(f['start_min_gap_min_m'])}")
     print(f"  separation breaches {f['separation_breaches']} (truth < limits.min_separation_m), obstacle "
           f"collisions {f['obstacle_collisions']} (truth inside a collision radius)")
     print(f"  min separation per trial: p50 {m(f['min_separation_p50_m'])}, p1 {m(f['min_separation_p1_m'])}, "

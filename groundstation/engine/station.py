@@ -69,10 +69,12 @@ NO_ANSWER_RETRIES = 2
 PRIME_S = 0.5  # setpoints stream this long before the switch to offboard
 START_TOLERANCE_M = 0.2  # measured start positions may fall this short of the required pair distance
 RETURN_SPEED_MPS = 2.0  # a mission's rtl flies the formation back at this speed (at most limits.max_speed_mps)
-DELAY_PROBES = 6  # at most this many timed parameter reads per link before a formation flight; the fastest counts
+DELAY_PROBES = 10  # at most this many timed parameter reads per link before a formation flight; the fastest counts
 DELAY_PROBE_GAP_S = 1.0  # between two of them (MAVSDK resends a request its answer is late for)
-# (a probe whose packet was lost comes back only with MAVSDK's resend, 0.5 s later: at 20 % loss each way all 6
-# of a link's probes are lost with p = 0.36^6 = 0.2 %, at 40 % with 7 %: then formation flight is refused)
+# (a probe whose packet was lost comes back only with MAVSDK's resend, 0.5 s later: at 10 % loss each way all 10 of
+# a link's probes are lost with p = 0.19^10 < 1e-7, at 20 % with 0.36^10 = 4e-5, at 40 % with 1 %: then formation
+# flight is refused. With 6, a Monte Carlo trial at 10 % loss (seed 1, trial 444) lost all 6 of one link's probes:
+# refused. A link that is slow for real costs the 10 probes, ~15 s, before the refusal)
 # A link's one-way delay (half its fastest round trip) may exceed the mission's vehicle.latency_s (which the
 # control law and the safety filter's prediction are designed for) by this much; beyond it formation flight is
 # refused. 100 ms of emulated latency each way measures ~0.10-0.12 s; 300 ms with 100 ms jitter >= 0.2 s.

@@ -21,7 +21,7 @@ from groundstation.core.assignment import segment_gaps
 from groundstation.errors import FormationError, MissionError
 from groundstation.link.urls import parse_connection
 from groundstation.mission.convert import control_params, flight_plan, geofence, sim_start_ne_m
-from groundstation.mission.plan import start_problem
+from groundstation.mission.plan import start_problem, takeoff_layers
 from groundstation.mission.reference import Reference
 from groundstation.mission.schema import (
     MAX_MISSION_S,
@@ -214,6 +214,8 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
     times = np.arange(0.0, reference.duration_s + dt, dt)
     reported: set[tuple[str, int]] = set()
     previous = None if start_ne_m is None else np.asarray(start_ne_m, dtype=float)[None]
+    # vehicles in different take-off layers assemble apart in altitude until horizontally clear (engine.guidance)
+    layered = None if start_ne_m is None else takeoff_layers(previous[0], flight_plan(mission).limits)
     first = _formation_loc(mission)[1]  # mission time 0: the fleet assembles into the first formation
     for begin in range(0, len(times), _CHUNK):
         chunk = times[begin:begin + _CHUNK]
@@ -221,7 +223,7 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
         steps = np.where(chunk > 0, samples.step_index, first)
         slots = samples.slots_ne_m
         for kind, hit, describe in [_obstacle_hits(mission, obstacles, slots), _fence_exits(mission, slots),
-                                    _slot_conflicts(mission, slots, previous)]:
+                                    _slot_conflicts(mission, slots, previous, layered if begin == 0 else None)]:
             for k in _first_per_step(hit, steps):
                 if (kind, int(steps[k])) not in reported:
                     reported.add((kind, int(steps[k])))
@@ -274,14 +276,19 @@ def _fence_exits(mission: Mission, slots: np.ndarray) -> Finding:
     return "fence", outside.any(axis=1), describe
 
 
-def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None) -> Finding:
+def _slot_conflicts(mission: Mission, slots: np.ndarray, previous: np.ndarray | None,
+                    layers: np.ndarray | None = None) -> Finding:  # fmt: skip
     """Two slots closer than ``limits.min_separation_m + limits.estimate_margin_m`` (what the reference's changes
     keep: the vehicles' estimates stray from the truth) between sample k - 1 (``previous`` before the first: the
-    start positions or the chunk before) and sample k, on straight lines."""
+    start positions or the chunk before) and sample k, on straight lines. ``layers``: the start's take-off layers;
+    the assembly (the first segment, from the start positions) of two vehicles in different layers is not a
+    conflict."""
     i, j = np.triu_indices(slots.shape[1], 1)
     rel = slots[:, i] - slots[:, j]  # (T, P, 2)
     before = np.concatenate([rel[:1] if previous is None else previous[:, i] - previous[:, j], rel[:-1]])
     gaps = segment_gaps(before, rel - before)  # (T, P)
+    if layers is not None:
+        gaps[0] = np.where(layers[i] != layers[j], np.inf, gaps[0])
     need = mission.limits.min_separation_m + mission.limits.estimate_margin_m
 
     def describe(k: int, t_s: float) -> tuple[str, str]:

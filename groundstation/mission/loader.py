@@ -13,12 +13,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import ValidationError
 from pydantic_core import ErrorDetails
 
 from groundstation.errors import MissionError, MissionErrors
 from groundstation.mission.check import Issue, check_mission
+from groundstation.mission.convert import flight_plan, sim_start_ne_m
+from groundstation.mission.plan import takeoff_layer_m, takeoff_layers
 from groundstation.mission.schema import Mission
 
 Loc = tuple[str | int, ...]
@@ -251,6 +254,19 @@ def summary_line(mission: Mission) -> str:
     """One line describing a valid mission, for ``groundstation check``."""
     leaders = len(mission.leader_indices)
     kinds = ", ".join(step.kind for step in mission.steps)
-    offline = "; offline only: simulate flies it, fly refuses it" if mission.offline_only else ""
+    offline = "; offline only: simulate flies it, fly refuses it" if mission.offline_only else _layers_note(mission)
     return (f"'{mission.name}': {len(mission.fleet)} vehicles ({leaders} leaders), {len(mission.obstacles)} "
             f"obstacle(s), {len(mission.steps)} steps ({kinds}){offline}")
+
+
+def _layers_note(mission: Mission) -> str:
+    """What take-off layers the emulator's layout needs (``mission.plan.takeoff_layers``), if any."""
+    limits = flight_plan(mission).limits
+    layers = takeoff_layers(sim_start_ne_m(mission), limits)
+    if not layers.any():
+        return ""
+    ids = [v.system_id for v in mission.fleet]
+    up = ", ".join(f"vehicle{'s' if (layers == k).sum() > 1 else ''} "
+                   f"{' and '.join(str(ids[i]) for i in np.flatnonzero(layers == k))} +{k * takeoff_layer_m(limits):g} m"
+                   for k in range(1, layers.max() + 1))  # fmt: skip
+    return f"; from the emulator's layout, vehicles too close for one altitude take off higher, first ({up})"

@@ -8,13 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from groundstation.core.limits import pairwise_distances
+from groundstation.errors import MissionErrors
 from groundstation.mission.convert import flight_plan
-from groundstation.mission.loader import load_mission
+from groundstation.mission.loader import load_mission, parse_mission, summary_line
 from groundstation.mission.plan import start_problem, takeoff_clearance_m, takeoff_layer_m, takeoff_layers
 
-PLAN = flight_plan(load_mission(Path(__file__).parents[2] / "missions" / "demo.yaml"))
+DEMO_PATH = Path(__file__).parents[2] / "missions" / "demo.yaml"
+PLAN = flight_plan(load_mission(DEMO_PATH))
 LIMITS = PLAN.limits
 
 
@@ -49,3 +52,20 @@ def test_the_starts_the_layers_cannot_make_safe_are_refused_with_the_reason() ->
     square = np.array([(0.0, 0.0), (0.0, 2.0), (2.0, 0.0), (2.0, 2.0)])  # 4 layers: up to 5 + 3 x 4 = 17 m
     problem = start_problem(low, square, obstacles)
     assert problem is not None and "4 layers" in problem and "17 m" in problem and "max_altitude_m" in problem
+
+
+def _row(spacing_m: float):
+    """The demo's first formation from the emulator's row ``spacing_m`` apart, validated and checked."""
+    data = yaml.safe_load(DEMO_PATH.read_text(encoding="utf-8"))
+    data["sim"] = {"start_spacing_m": spacing_m}
+    data["steps"] = ["takeoff", {"formation": "square"}, "land"]
+    return parse_mission(yaml.safe_dump(data))
+
+
+def test_check_accepts_a_start_the_layers_keep_apart_and_says_how_they_take_off() -> None:
+    """The assembly from a row 2.2 m apart is not a slot conflict for vehicles in different layers (they are apart
+    in altitude until horizontally clear); the summary tells the mission's writer who goes higher."""
+    assert "take off higher, first (vehicles 2 and 4 +4 m)" in summary_line(_row(2.2))
+    assert "take off higher" not in summary_line(_row(5.0))
+    with pytest.raises(MissionErrors, match="closer than limits.min_separation_m"):
+        _row(1.2)
