@@ -320,18 +320,17 @@ class FailsafeMonitor:
             self.min_separation_now_m = None
             return
         pos = pos_ned_m[flying]
-        iu = _pairs(len(flying))
-        dist = np.zeros((len(flying), len(flying)))
-        dist[iu] = separation_m(pos[iu[0]] - pos[iu[1]], self._vertical_clearance_m)
-        self.min_separation_now_m = float(dist[iu].min())
+        a, b = _pairs(len(flying))
+        gaps = separation_m(pos[a] - pos[b], self._vertical_clearance_m)  # (pairs,)
+        self.min_separation_now_m = float(gaps.min())
         if formation_active:
             seen = self.min_separation_seen_m
             self.min_separation_seen_m = (
                 self.min_separation_now_m if seen is None else min(seen, self.min_separation_now_m)
             )
-        close = dist[iu] < self._limits.min_separation_m
-        for a, b in zip(iu[0][close], iu[1][close], strict=True):
-            yield from self._pair_stop(self._ids[flying[a]], self._ids[flying[b]], f"{dist[a, b]:.2f} m apart",
+        close = gaps < self._limits.min_separation_m
+        for i, j, gap in zip(a[close], b[close], gaps[close], strict=True):
+            yield from self._pair_stop(self._ids[flying[i]], self._ids[flying[j]], f"{gap:.2f} m apart",
                                        streaming)  # fmt: skip
 
 

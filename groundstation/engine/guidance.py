@@ -348,10 +348,10 @@ class Guidance:
         out[active] = result.u_ne_mps
         return out, result
 
-    def target_down_m(self) -> np.ndarray:
-        """(N,) common-frame down (m) each vehicle's altitude loop holds it at: the mission altitude above its
-        altitude zero, plus its take-off layer while it is in one."""
-        return self.altitude_base_down_m - self.plan.altitude_m - self.layer_up_m
+    def formation_down_m(self) -> np.ndarray:
+        """(N,) common-frame down (m) of the formation's altitude for each vehicle: the mission altitude above its
+        altitude zero (its altitude loop's target once out of its take-off layer, ``layer_up_m`` above it before)."""
+        return self.altitude_base_down_m - self.plan.altitude_m
 
     def _leave_layers(self, pos_ned_m: np.ndarray, rows: np.ndarray) -> None:
         """Vehicles in the formation (``rows``) leave their take-off layer (``layer_up_m`` to 0: they descend to
@@ -363,7 +363,7 @@ class Guidance:
         air = np.isfinite(pos_ned_m).all(axis=1) & (pos_ned_m[:, 2] < -0.5)
         gaps = np.linalg.norm(pos_ned_m[up, None, :2] - pos_ned_m[None, :, :2], axis=-1)  # (up, N)
         below = air[None, :] & (self.layer_up_m[None, :] < self.layer_up_m[up, None])
-        clear = ~(below & ~(gaps >= need_m)).any(axis=1)
+        clear = ~(below & (gaps < need_m)).any(axis=1)
         self.layer_up_m[up[clear]] = 0.0
 
     def _landing_for_s(self, landing: np.ndarray, pos_ned_m: np.ndarray,
@@ -417,7 +417,7 @@ class Guidance:
         if self.layer_up_m.any():
             self._leave_layers(pos_ned_m, rows)
         down_m = pos_ned_m[:, 2]
-        alt_err_m = self.target_down_m() - down_m
+        alt_err_m = self.formation_down_m() - self.layer_up_m - down_m
         vel = np.empty((len(down_m), 3))
         vel[:, :2] = cmd_ne
         vel[:, 2] = self._altitude.step(alt_err_m, dt_s, active)  # none where the altitude is unknown

@@ -287,25 +287,23 @@ class Station:
         limits = self.plan.limits
         layers = takeoff_layers(self._positions()[:, :2], limits, START_TOLERANCE_M)
         layer_m = takeoff_layer_m(limits)
-        targets = self._targets(system_id)
-        problem = layers_problem(layers[[self._ids.index(sid) for sid in targets]], altitude, limits)
+        layer_of = {sid: int(layers[self._ids.index(sid)]) for sid in self._targets(system_id)}
+        problem = layers_problem(np.array(list(layer_of.values())), altitude, limits)
         if problem is not None:
             self._refuse(Command.TAKEOFF, system_id, problem)
-        for sid in targets:
-            k = self._ids.index(sid)
-            self._guidance.layer_up_m[k] = layer_m * layers[k]
-        waves = sorted({int(layers[self._ids.index(sid)]) for sid in targets}, reverse=True)
+        for sid, layer in layer_of.items():
+            self._guidance.layer_up_m[self._ids.index(sid)] = layer_m * layer
+        waves = sorted(set(layer_of.values()), reverse=True)
 
         async def one(sid: int) -> None:
-            up_m = altitude + self._guidance.layer_up_m[self._ids.index(sid)]
-            target_m = up_m - self._ground_up_m(sid)  # above this vehicle's home
+            target_m = altitude + layer_m * layer_of[sid] - self._ground_up_m(sid)  # above this vehicle's home
             if target_m < MIN_TAKEOFF_M:
                 raise CommandRefused(
                     f"take-off altitude {altitude:g} m above {self._reference_name()} is only {target_m:.1f} m "
                     f"above this vehicle's home (PX4 needs {MIN_TAKEOFF_M:g} m)", system_id=sid, command=Command.TAKEOFF)
             on_ground = self.link.telemetry(sid).pos_ned_m
             self._homes_ne_m[self._ids.index(sid)] = np.nan if on_ground is None else on_ground[:2]
-            if layers[self._ids.index(sid)] != waves[0]:  # it waited armed on the ground, and PX4 disarms after
+            if layer_of[sid] != waves[0]:  # it waited armed on the ground, and PX4 disarms after
                 await self._disarm_if_armed(sid)  # COM_DISARM_PRFLT (10 s): arm it again, then take off at once
                 await self._arm_from_hold(sid)
             await self.link.takeoff(sid, target_m)
@@ -318,12 +316,12 @@ class Station:
             )
 
         if len(waves) > 1:
-            heights = ", then ".join(f"{_plural_ids([i for i in targets if layers[self._ids.index(i)] == k])} to "
+            heights = ", then ".join(f"{_plural_ids([i for i, n in layer_of.items() if n == k])} to "
                                      f"{altitude + k * layer_m:g} m" for k in waves)  # fmt: skip
             self._emit("command", f"take-off in {len(waves)} layers {layer_m:g} m apart (homes closer than "
                        f"{takeoff_clearance_m(limits):g} m): {heights}")  # fmt: skip
         for layer in waves:
-            ids = None if len(waves) == 1 else [sid for sid in targets if layers[self._ids.index(sid)] == layer]
+            ids = None if len(waves) == 1 else [sid for sid, n in layer_of.items() if n == layer]
             await self._each(Command.TAKEOFF, system_id, one, checked=True, ids=ids,
                              done=f"at {altitude + layer * layer_m:g} m above {self._reference_name()}")
 
@@ -784,7 +782,7 @@ class Station:
         active = np.array([i in self._streaming for i in self._ids])
         if not active.any():
             return None
-        height_m = np.abs(self._positions()[:, 2] - self._guidance.target_down_m() - self._guidance.layer_up_m)
+        height_m = np.abs(self._positions()[:, 2] - self._guidance.formation_down_m())
         return max_finite(np.concatenate((errors[active], height_m[active])))
 
     async def wait_reference_step(self, index: int, state: Callable[[], str]) -> None:

@@ -4,8 +4,9 @@ Fleet (unique ids and ports, leaders), step order (take off before moving), spee
 limits, what PX4 flies (speed, acceleration, a designable position loop; not for ``offline_only`` missions),
 formations feasible for the fleet (``core.make_formation``'s own FormationError text), the start positions (the
 emulator's layout: apart, take-off layers under the ceiling and clear of the obstacles, ``start_problem``, which
-the station also asks of the real positions before it arms), and the whole planned reference from those starts, as ``fly`` builds it: slots apart
-through every change, leader slots clear of the collision radii plus ``limits.obstacle_margin_m``, follower slots
+the station also asks of the real positions before it arms), and the whole planned reference from those starts,
+as ``fly`` builds it: slots apart through every change (but the assembly of vehicles in different take-off
+layers), leader slots clear of the collision radii plus ``limits.obstacle_margin_m``, follower slots
 outside them, every slot inside the geofence.
 """
 
@@ -74,7 +75,8 @@ def check_mission(mission: Mission) -> list[Issue]:
     if reference.duration_s > MAX_MISSION_S:
         return [Issue(("steps",), f"the mission lasts {reference.duration_s:.0f} s",
                       f"at most {MAX_MISSION_S:g} s (slower gotos and longer holds add up)")]
-    return [*_path(mission, reference, obstacles, first)]
+    layers = None if first is None else takeoff_layers(first, plan.limits)
+    return [*_path(mission, reference, obstacles, first, layers)]
 
 
 START_EXPECTED = ("start positions at least limits.min_separation_m apart, their take-off layers under "
@@ -204,18 +206,18 @@ def _parse_field(field: str | None) -> Loc:
 _CHUNK = 500  # samples of the reference checked at once (bounds the memory: T x n x obstacles, T x pairs)
 
 
-def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
-          start_ne_m: np.ndarray | None) -> Iterator[Issue]:  # fmt: skip
+def _path(mission: Mission, reference: Reference, obstacles: Obstacles, start_ne_m: np.ndarray | None,
+          layers: np.ndarray | None) -> Iterator[Issue]:  # fmt: skip
     """Sample the reference finely enough to see every obstacle, fence and slot-slot crossing, from the start
-    positions on (the slots move on straight lines between samples); one issue per kind and step."""
+    positions on (the slots move on straight lines between samples); one issue per kind and step. ``layers``: the
+    start's take-off layers (vehicles in different ones assemble apart in altitude until horizontally clear,
+    ``engine.guidance``)."""
     speed = max([s.speed_mps for s in mission.steps if isinstance(s, GotoStep)], default=1.0)
     finest = min([*obstacles.collision_radius_m, mission.spacing_m, mission.limits.min_separation_m, 10.0])
     dt = max(0.05, min(1.0, finest / (4 * speed)))
     times = np.arange(0.0, reference.duration_s + dt, dt)
     reported: set[tuple[str, int]] = set()
     previous = None if start_ne_m is None else np.asarray(start_ne_m, dtype=float)[None]
-    # vehicles in different take-off layers assemble apart in altitude until horizontally clear (engine.guidance)
-    layered = None if start_ne_m is None else takeoff_layers(previous[0], flight_plan(mission).limits)
     first = _formation_loc(mission)[1]  # mission time 0: the fleet assembles into the first formation
     for begin in range(0, len(times), _CHUNK):
         chunk = times[begin:begin + _CHUNK]
@@ -223,7 +225,7 @@ def _path(mission: Mission, reference: Reference, obstacles: Obstacles,
         steps = np.where(chunk > 0, samples.step_index, first)
         slots = samples.slots_ne_m
         for kind, hit, describe in [_obstacle_hits(mission, obstacles, slots), _fence_exits(mission, slots),
-                                    _slot_conflicts(mission, slots, previous, layered if begin == 0 else None)]:
+                                    _slot_conflicts(mission, slots, previous, layers if begin == 0 else None)]:
             for k in _first_per_step(hit, steps):
                 if (kind, int(steps[k])) not in reported:
                     reported.add((kind, int(steps[k])))
