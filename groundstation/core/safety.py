@@ -86,6 +86,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from groundstation.core import safety_rows
 from groundstation.core.apf import Obstacles
 from groundstation.core.arrays import nan_to_num
 from groundstation.core.limits import Geofence
@@ -292,14 +293,15 @@ class SafetyFilter:
             turn = (np.conj(edge) * np.roll(edge, -1)).imag
             self._convex = bool(np.all(turn * np.sign(area2) >= -1e-12))
             inward = (1j if area2 > 0 else -1j) * edge / np.abs(edge)
-            self._halfplanes = (z, edge, inward, (np.conj(inward) * z).real)
+            self._halfplanes = (z, edge, inward, np.ascontiguousarray((np.conj(inward) * z).real))
         self._body_c = np.concatenate(centres) if centres else np.zeros(0, complex)
         self._body_raw = np.concatenate(raw)
         self._body_sign = np.concatenate(sign)
         # required distance: obstacles r_c + margin; fence circle R - margin
         self._body_req = self._body_raw + self._body_sign * extra
         samples = (self._cs.shape[0], self._body_c.size)  # the same at every sample
-        self._body_c_s, self._body_req_s = np.broadcast_to(self._body_c, samples), np.broadcast_to(self._body_req, samples)
+        self._body_c_s = np.ascontiguousarray(np.broadcast_to(self._body_c, samples))  # (S, m) for the kernels
+        self._body_req_s = np.ascontiguousarray(np.broadcast_to(self._body_req, samples))
 
     def reset(self) -> None:
         """Forget the state estimates (e.g. after a landing)."""
@@ -581,46 +583,18 @@ class _Groups:
         m = centres.shape[1]
         parts = []  # (nrm, bh, gi, gj, h_now)
         if m and kv.size:
-            delta = pc[:, kv, None] - centres[:, None, :]  # (S, nk, m)
-            dist = np.abs(delta)
-            nrm = bsign * delta / np.maximum(dist, 1e-9)
-            h = bsign * (dist - req[:, None, :]) - ext[kv, None]
-            dnow = now[kv, None] - now_c[None, :]
-            h_now = np.minimum(h.min(axis=0), bsign * (np.abs(dnow) - now_req) - ext[kv, None])
-            bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], rec)
-            if not f._q_all_ok:
-                bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
-            bh += (np.conj(nrm) * ub[kv, None]).real
+            nrm, bh, h_now = safety_rows.body_rows(pc, now, ub, ext, kv, centres, req, bsign, now_c, now_req, gamma,
+                                                   inv_q, f._q_ok, rec)  # fmt: skip
             gi = np.repeat(kv, m)
-            parts.append((nrm.reshape(s_count, -1), bh.reshape(s_count, -1), gi, np.full(gi.size, n),
-                          h_now.reshape(-1)))
+            parts.append((nrm, bh, gi, np.full(gi.size, n), h_now))
         if f._halfplanes is not None and kv.size:
             z, edge, inward, offset = f._halfplanes
-            e_count = z.size
-            if f._convex:
-                nrm_e = np.broadcast_to(inward, (kv.size, e_count))
-                off = np.broadcast_to(offset, (kv.size, e_count))
-            else:  # per vehicle: lines through each edge's closest point to the vehicle
-                rel = now[kv, None] - z[None, :]
-                t = np.clip((np.conj(edge) * rel).real / (np.abs(edge) ** 2), 0.0, 1.0)
-                closest = z[None, :] + t * edge[None, :]
-                away = now[kv, None] - closest
-                dist = np.abs(away)
-                nrm_e = np.where(dist > 1e-9, away / np.maximum(dist, 1e-9), inward[None, :])
-                off = (np.conj(nrm_e) * closest).real
             margin = f.margin_m + f.intersample_m
-            proj = (np.conj(nrm_e)[None] * pc[:, kv, None]).real  # (S, nk, E)
-            h = proj - off[None] - margin - ext[kv, None]
-            h_now = np.minimum(h.min(axis=0), (np.conj(nrm_e) * now[kv, None]).real - off - margin - ext[kv, None])
-            bh = np.minimum(((1 - gamma) * h_now - h) * inv_q[:, None, None], f.recovery_mps)
-            if not f._q_all_ok:
-                bh = np.where(f._q_ok[:, None, None], bh, -np.inf)
-            bh += (np.conj(nrm_e) * ub[kv, None]).real[None]
-            nrm_full = np.broadcast_to(nrm_e[None], h.shape)
-            gi = np.repeat(kv, e_count)
-            parts.append((nrm_full.reshape(s_count, -1), bh.reshape(s_count, -1), gi, np.full(gi.size, n),
-                          h_now.reshape(-1)))
-            self.fence_clear = float(np.min(h_now + margin + ext[kv, None])) if h_now.size else np.inf
+            nrm, bh, h_now, proj, off, nrm_e, self.fence_clear = safety_rows.fence_rows(
+                pc, now, ub, ext, kv, z, edge, inward, offset, f._convex, margin, gamma, inv_q, f._q_ok,
+                f.recovery_mps)
+            gi = np.repeat(kv, z.size)
+            parts.append((nrm, bh, gi, np.full(gi.size, n), h_now))
             self.fence_h = (proj, off, nrm_e, kv)
         else:
             self.fence_h = None
@@ -737,19 +711,12 @@ class _Groups:
         q = self.f._q
         kv = self.kv
         best = np.inf
-        m = self.body_centres.shape[1]
-        if m and kv.size:
-            p = self.pc[:, kv] + q[:, None] * delta_u[kv]
-            dist = np.abs(p[:, :, None] - self.body_centres[:, None, :])
-            clear = self.body_sign * (dist - self.body_raw)
-            dnow = np.abs(self.now[kv, None] - self.body_now[None, :])
-            best = min(best, float(clear.min()), float((self.body_sign * (dnow - self.body_raw)).min()))
+        if self.body_centres.shape[1] and kv.size:
+            best = safety_rows.body_clearance(self.pc, self.now, q, delta_u, kv, self.body_centres, self.body_raw,
+                                              self.body_sign, self.body_now)  # fmt: skip
         if self.fence_h is not None:
             proj, off, nrm_e, kv2 = self.fence_h
-            shift = (np.conj(nrm_e) * delta_u[kv2, None]).real
-            clear = proj + q[:, None, None] * shift[None] - off[None]
-            dnow = (np.conj(nrm_e) * self.now[kv2, None]).real - off
-            best = min(best, float(clear.min()), float(dnow.min()))
+            best = min(best, safety_rows.fence_clearance(proj, off, nrm_e, kv2, self.now, q, delta_u))
         return best
 
 
