@@ -657,17 +657,9 @@ class _Groups:
         f = self.f
         self.pair_on[idx] = True
         ii, jj = self.pi[idx], self.pj[idx]
-        delta = self.pc[:, ii] - self.pc[:, jj]
-        dist = np.abs(delta)
-        nrm = np.where(dist > 1e-9, delta / np.maximum(dist, 1e-9), 1.0)
-        req = self.pair_req + self.ext[ii] + self.ext[jj]
-        h = dist - req
-        h_now = np.minimum(h.min(axis=0), np.abs(self.now[ii] - self.now[jj]) - req)
         # a pair's row bounds the two vehicles' relative velocity: each gives at most recovery_mps
-        bh = np.minimum(((1 - f.gamma) * h_now - h) * f._inv_q[:, None], 2.0 * f.recovery_mps)
-        if not f._q_all_ok:
-            bh = np.where(f._q_ok[:, None], bh, -np.inf)
-        bh += (np.conj(nrm) * (self.ub[ii] - self.ub[jj])).real
+        nrm, bh, delta = safety_rows.pair_rows(self.pc, self.now, self.ub, self.ext, ii, jj, self.pair_req, f.gamma,
+                                               f._inv_q, f._q_ok, f.recovery_mps)  # fmt: skip
         self.pair_parts.append((nrm, bh, ii, jj, delta))
 
     def arrays(self):

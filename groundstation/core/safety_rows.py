@@ -1,5 +1,5 @@
-"""The safety filter's per-tick constraint rows against bodies and fence edges, and its predicted clearance:
-loops over vehicles, bodies (or edges) and plan samples, compiled by numba for one signature each when this
+"""The safety filter's per-tick constraint rows (vehicle pairs, bodies, fence edges) and its predicted clearance:
+loops over vehicles, pairs, bodies (or edges) and plan samples, compiled by numba for one signature each when this
 module is imported (cached on disk: the first import after an install compiles for a few seconds), so that no
 call in flight waits for a compiler. Arrays must be C-contiguous, of the dtypes the signatures give.
 
@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["body_clearance", "body_rows", "fence_clearance", "fence_rows"]
+__all__ = ["body_clearance", "body_rows", "fence_clearance", "fence_rows", "pair_rows"]
 
 _C1, _C2, _F1, _F2, _F3 = (numba.complex128[::1], numba.complex128[:, ::1], numba.float64[::1],
                            numba.float64[:, ::1], numba.float64[:, :, ::1])  # fmt: skip
@@ -150,3 +150,38 @@ def fence_clearance(proj, off, nrm_e, kv, now, q, delta_u):
                 best = min(best, proj[s, a, e] + q[s] * shift - off[a, e])
             best = min(best, (n_e.real * p_now.real + n_e.imag * p_now.imag) - off[a, e])
     return best
+
+
+@numba.njit((_C2, _C1, _C1, _F1, _I1, _I1, _F, _F, _F1, _B1, _F), cache=True)
+def pair_rows(pc, now, ub, ext, ii, jj, pair_req, gamma, inv_q, q_ok, recovery):
+    """Rows of the pairs (``ii``, ``jj``) (p,) on the relative command u_i - u_j, each vehicle giving at most
+    ``recovery`` (m/s) to a violated row. Returns nrm, bh, delta (S, p): the unit normals, bounds and the
+    reference plan's pair offsets."""
+    s_count, p_count = pc.shape[0], ii.size
+    nrm = np.empty((s_count, p_count), np.complex128)
+    bh = np.empty((s_count, p_count))
+    delta = np.empty((s_count, p_count), np.complex128)
+    for c in range(p_count):
+        i, j = ii[c], jj[c]
+        req = pair_req + ext[i] + ext[j]
+        h_min = np.inf
+        for s in range(s_count):
+            d = pc[s, i] - pc[s, j]
+            delta[s, c] = d
+            dist = math.hypot(d.real, d.imag)
+            if dist > 1e-9:
+                scale = 1.0 / max(dist, 1e-9)
+                nrm[s, c] = complex(d.real * scale, d.imag * scale)
+            else:
+                nrm[s, c] = 1.0
+            h = dist - req
+            bh[s, c] = h
+            h_min = min(h_min, h)
+        d_now = now[i] - now[j]
+        h_min = min(h_min, math.hypot(d_now.real, d_now.imag) - req)
+        du = ub[i] - ub[j]
+        for s in range(s_count):
+            row = min(((1 - gamma) * h_min - bh[s, c]) * inv_q[s], 2.0 * recovery) if q_ok[s] else -np.inf
+            n_s = nrm[s, c]
+            bh[s, c] = row + (n_s.real * du.real + n_s.imag * du.imag)
+    return nrm, bh, delta
