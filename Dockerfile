@@ -5,5 +5,6 @@ COPY pyproject.toml README.md ./
 COPY groundstation ./groundstation
 COPY sim_stub ./sim_stub
 COPY missions ./missions
-RUN pip install --no-cache-dir . && python -c "from sim_stub.kinematics import compile_kernels; compile_kernels()"
+# numba kernels compiled into the image: the emulator's physics, the safety filter's rows (compiled on import)
+RUN pip install --no-cache-dir . && python -c "import groundstation.core.safety_rows; from sim_stub.kinematics import compile_kernels; compile_kernels()"
 CMD ["groundstation", "fly", "missions/demo.yaml", "--sim"]

@@ -9,8 +9,8 @@ Each xdist worker, and every process it starts, draws free UDP ports from its ow
 ``_own_port_range``).
 
 The emulator's numba kernels are compiled once, in the controlling process before any worker starts
-(``pytest_configure``): the workers and every emulator process then load them from numba's on-disk cache instead
-of each compiling them (~6 s of CPU) at the same moment."""
+(``pytest_configure``; the safety filter's compile when this module imports the station), so the workers and every
+emulator process load them from numba's on-disk cache instead of each compiling them (~6 s of CPU) at once."""
 
 from __future__ import annotations
 

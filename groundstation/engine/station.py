@@ -427,21 +427,55 @@ class Station:
 
     async def land(self, system_id: int | None = None) -> None:
         """Land. The whole fleet while the formation flies: as a mission's ``land`` (it ends a running mission),
-        from the formation's slots in waves (:meth:`mission_land`), returning once all are down. One vehicle, or
-        a fleet not in formation: PX4's LAND where each one is."""
+        from the formation's slots in waves (:meth:`mission_land`), returning once all are down. A fleet not in
+        formation: PX4's LAND where each one is, but by take-off layer, the lowest first (:meth:`_land_layers`).
+        One vehicle: PX4's LAND where it is."""
         if system_id is None and self._formation_active:
             await self._fleet_lands(Command.LAND, rtl=False)
             return
+        if system_id is None:
+            await self._land_layers(Command.LAND)
         await self._leave_formation(Command.LAND, system_id, self.link.land)
 
     async def rtl(self, system_id: int | None = None) -> None:
         """Return to launch. The whole fleet while the formation flies: as a mission's ``rtl`` (it ends a running
         mission), the formation flies back and lands in waves, and this returns once all are down. One vehicle,
-        or a fleet not in formation: PX4's RTL (every vehicle straight to its own home at RTL_RETURN_ALT)."""
+        or a fleet not in formation: PX4's RTL (every vehicle straight to its own home at RTL_RETURN_ALT) -- except
+        for a fleet still in its take-off layers over its homes, which lands layer by layer (:meth:`_land_layers`):
+        PX4's RTL would climb both layers to one altitude, vehicles too close for it side by side."""
         if system_id is None and self._formation_active:
             await self._fleet_lands(Command.RTL, rtl=True)
             return
+        if system_id is None and await self._land_layers(Command.RTL):
+            await self._leave_formation(Command.LAND, None, self.link.land)
+            return
         await self._leave_formation(Command.RTL, system_id, self.link.return_to_launch)
+
+    async def _land_layers(self, command: Command) -> bool:
+        """A fleet not in formation with vehicles in the air in more than one take-off layer (``Guidance.
+        layer_up_m``: the formation had not yet brought them down): all but the top layer land, the lowest first,
+        each once the one below is on the ground -- the take-off in reverse, so that no vehicle descends beside
+        one still in the air below it (from a row 1.6 m apart, landing all at once came as close as 0.45 m by
+        truth in 6 of 12 lockstep seeds). The caller lands the rest. For ``rtl`` only when every vehicle in the
+        air is within the take-off clearance (``mission.plan.takeoff_clearance_m``) of where it took off: over its
+        home, so landing is PX4's RTL without the climb. False when nothing was done."""
+        self._refuse_unless(command, None)
+        tel = self.link.all_telemetry()
+        air = [k for k, sid in enumerate(self._ids) if tel[sid].in_air and tel[sid].pos_ned_m is not None]
+        up_m = self._guidance.layer_up_m
+        layers = sorted({float(up_m[k]) for k in air})
+        if len(layers) < 2:
+            return False
+        if command is Command.RTL:
+            away = np.linalg.norm(self._positions()[air, :2] - self._homes_ne_m[air], axis=1)
+            if not bool((away <= takeoff_clearance_m(self.plan.limits)).all()):
+                return False
+        groups = [[self._ids[k] for k in air if up_m[k] == layer] for layer in layers]
+        self._emit("command", f"{command}: vehicles in {len(groups)} take-off layers land one layer after the "
+                   "other, the lowest first: " + ", then ".join(_plural_ids(g) for g in groups))  # fmt: skip
+        for group in groups[:-1]:
+            await self._land_wave(group, LANDED_TIMEOUT_S)
+        return True
 
     async def _fleet_lands(self, command: Command, *, rtl: bool) -> None:
         """The operator's fleet-wide land or rtl while the formation flies: the mission (if any) ends, then the
@@ -870,8 +904,8 @@ class Station:
         return waves
 
     async def _land_wave(self, wave: list[int], timeout_s: float) -> None:
-        """``wave`` leaves the formation and lands; the others fly on (the filter avoids the landing ones) until
-        the wave is on the ground."""
+        """``wave`` lands (leaving the formation, if one flies: the filter avoids the landing ones) and the others
+        go on as they are until the wave is on the ground."""
         self._landing.update(wave)
         self._streaming.difference_update(wave)
         await self._each(Command.LAND, None, self.link.land, checked=True, ids=wave)

@@ -211,3 +211,38 @@ def test_the_operators_return_lands_where_the_fleet_took_off_not_at_the_missions
     assert np.linalg.norm(homes.mean(axis=0) - start) > 8.0  # the two candidates are far apart
     assert np.linalg.norm(landed.mean(axis=0) - homes.mean(axis=0)) < 2.0
     assert -result.truth_pos_ned_m[:, :, 2].min() < DEMO.altitude_m + 2.0
+
+
+@pytest.mark.parametrize(("command", "seed"), [("land", 5), ("land", 11), ("rtl", 5)])
+def test_an_operator_take_off_then_land_without_formation_lands_the_layers_lowest_first(command: str,
+                                                                                        seed: int) -> None:
+    """Operator flow without formation from a row 1.6 m apart (the closest start allowed is 1.5 m): take off (in
+    three layers), hover, then the fleet's ``land`` or ``rtl``. The layers come down one after the other, the
+    lowest first, each once the one below is on the ground: by truth no two vehicles in the air come within the
+    minimum separation, and each lands within a few metres of its home. (Landing all at once, as before: these
+    seeds came 0.57 m and 0.45 m apart, and PX4's RTL, climbing both layers to one altitude, 0.51 m; from such
+    a row 6 of 12 seeds breached landing, 0 of 12 in layers.)"""
+    layout = [(0.0, 1.6 * k) for k in range(4)]
+
+    async def fly():
+        async with Lockstep(DEMO, seed=seed, response="px4", layout_ne_m=layout) as ls:
+            station = ls.station
+            await station.connect(timeout_s=CONNECT_TIMEOUT_S)
+            await station.arm()
+            await station.takeoff()
+            await asyncio.sleep(5.0)
+            await getattr(station, command)()
+            await station.wait_landed(120.0)
+            await asyncio.sleep(2.0)
+            return ls.truth(), ls.result(station.mission_result(), 0.0)
+
+    truth, result = run_virtual(fly())
+    assert all(t.landed and not t.armed for t in truth)
+    assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
+    assert any(e.text.startswith(f"{command}: vehicles in 3 take-off layers land") for e in result.events)
+    heights = -result.truth_pos_ned_m[:, :, 2]
+    on_ground = heights < 0.3  # (T, 4) by truth
+    first_down = np.argmax(on_ground[:, 0] & (np.arange(len(heights)) > 20 * TRUTH_HZ))  # vehicle 1: lowest
+    assert heights[first_down, 2] > DEMO.altitude_m, heights[first_down]  # vehicle 3 (top layer) still up there
+    homes = result.truth_pos_ned_m[0, :, :2]
+    assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2] - homes, axis=1).max() < 3.0
