@@ -435,6 +435,8 @@ class Station:
             return
         if system_id is None:
             await self._land_layers(Command.LAND)
+        else:
+            self._refuse_layer_crossing(Command.LAND, system_id)
         await self._leave_formation(Command.LAND, system_id, self.link.land)
 
     async def rtl(self, system_id: int | None = None) -> None:
@@ -449,7 +451,27 @@ class Station:
         if system_id is None and await self._land_layers(Command.RTL):
             await self._leave_formation(Command.LAND, None, self.link.land)
             return
+        if system_id is not None:
+            self._refuse_layer_crossing(Command.RTL, system_id)
         await self._leave_formation(Command.RTL, system_id, self.link.return_to_launch)
+
+    def _refuse_layer_crossing(self, command: Command, system_id: int) -> None:
+        """Refuse one vehicle's ``land`` (``rtl``) that would take it down (or up to PX4's return altitude and
+        down) through another take-off layer beside a vehicle in the air there, horizontally closer than the
+        take-off clearance: it would pass it without the altitude that kept them apart. (The fleet's land and rtl
+        take the layers in turn; kill stays available.)"""
+        k = self._ids.index(system_id)
+        up_m = self._guidance.layer_up_m
+        tel = self.link.all_telemetry()
+        pos = self._positions()
+        crossed = up_m < up_m[k] if command is Command.LAND else up_m != up_m[k]
+        near = [sid for j, sid in enumerate(self._ids) if j != k and crossed[j] and tel[sid].in_air
+                and float(np.linalg.norm(pos[j, :2] - pos[k, :2])) < takeoff_clearance_m(self.plan.limits)]
+        if near and tel[system_id].in_air:
+            where = "below it" if command is Command.LAND else "that its climb and descent pass"
+            self._refuse(command, system_id, f"it would pass {_plural_ids(near)}, in the air in a take-off layer "
+                         f"{where}, closer than {takeoff_clearance_m(self.plan.limits):g} m: land "
+                         f"{'them' if len(near) > 1 else 'it'} first, or the fleet (layer by layer)")  # fmt: skip
 
     async def _land_layers(self, command: Command) -> bool:
         """A fleet not in formation with vehicles in the air in more than one take-off layer (``Guidance.

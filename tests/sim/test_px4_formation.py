@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
+from groundstation.errors import CommandRefused
 from groundstation.mission.convert import flight_plan
 from groundstation.mission.loader import load_mission
 from groundstation.mission.plan import ALTITUDE_ERROR_M, takeoff_clearance_m, takeoff_layer_m
@@ -25,6 +26,7 @@ DEMO = load_mission(ROOT / "missions" / "demo.yaml")
 # max over 4 vehicles has a p95 of 0.52 m however well the station flies, bench/error_budget.py) and as the station
 # believed it (its control)
 TRUTH_P95_M = 1.5
+ROW_1_6_M = [(0.0, 1.6 * k) for k in range(4)]  # a row just over the 1.5 m minimum separation: take-off in 3 layers
 # The station's own figure, as the real-time test (tests/flight/test_demo.py). It was 0.7 m, a bound the seeds
 # passed, not the law: the second of two demos in a row gave 0.56-0.85 m over seeds 13-18 before the landing waves
 # (3 of 6 above 0.7 m) and 0.59-0.85 m with them (this test's run, per seed).
@@ -183,26 +185,34 @@ def test_the_operators_land_during_a_mission_lands_the_formation_in_waves_where_
     assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2].mean(axis=0) - launch) > 5.0  # landed out there
 
 
+def operator_flight(seed: int, layout: list[tuple[float, float]], after_takeoff):
+    """The operator's flow in lockstep on PX4-faithful vehicles placed at ``layout``: connect, arm, take off,
+    then ``await after_takeoff(station)``, and 2 s more; (its value, the truth at the end, the judged result)."""
+
+    async def fly():
+        async with Lockstep(DEMO, seed=seed, response="px4", layout_ne_m=layout) as ls:
+            await ls.station.connect(timeout_s=CONNECT_TIMEOUT_S)
+            await ls.station.arm()
+            await ls.station.takeoff()
+            value = await after_takeoff(ls.station)
+            await asyncio.sleep(2.0)
+            return value, ls.truth(), ls.result(ls.station.mission_result(), 0.0)
+
+    return run_virtual(fly())
+
+
 def test_the_operators_return_lands_where_the_fleet_took_off_not_at_the_missions_start() -> None:
     """Operator flow without a mission, from a row to the north (its centre 10 m from the mission's start centre,
     both around the first vehicle's home): take off, start the formation (it assembles around the fleet), change
     its shape, return: the formation lands around where it took off, not around the mission file's start centre."""
-    layout = [(5.0 * k, 0.0) for k in range(4)]
 
-    async def fly():
-        async with Lockstep(DEMO, seed=24, response="px4", layout_ne_m=layout) as ls:
-            station = ls.station
-            await station.connect(timeout_s=CONNECT_TIMEOUT_S)
-            await station.arm()
-            await station.takeoff()
-            await station.start_formation()
-            await station.set_formation("line", 5.0, 90.0)
-            await asyncio.sleep(12.0)
-            await station.rtl()
-            await asyncio.sleep(2.0)
-            return ls.truth(), ls.result(station.mission_result(), 0.0)
+    async def fly(station):
+        await station.start_formation()
+        await station.set_formation("line", 5.0, 90.0)
+        await asyncio.sleep(12.0)
+        await station.rtl()
 
-    truth, result = run_virtual(fly())
+    _, truth, result = operator_flight(24, [(5.0 * k, 0.0) for k in range(4)], fly)
     assert all(t.landed and not t.armed for t in truth)
     assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
     homes = result.truth_pos_ned_m[0, :, :2]
@@ -222,21 +232,13 @@ def test_an_operator_take_off_then_land_without_formation_lands_the_layers_lowes
     minimum separation, and each lands within a few metres of its home. (Landing all at once, as before: these
     seeds came 0.57 m and 0.45 m apart, and PX4's RTL, climbing both layers to one altitude, 0.51 m; from such
     a row 6 of 12 seeds breached landing, 0 of 12 in layers.)"""
-    layout = [(0.0, 1.6 * k) for k in range(4)]
 
-    async def fly():
-        async with Lockstep(DEMO, seed=seed, response="px4", layout_ne_m=layout) as ls:
-            station = ls.station
-            await station.connect(timeout_s=CONNECT_TIMEOUT_S)
-            await station.arm()
-            await station.takeoff()
-            await asyncio.sleep(5.0)
-            await getattr(station, command)()
-            await station.wait_landed(120.0)
-            await asyncio.sleep(2.0)
-            return ls.truth(), ls.result(station.mission_result(), 0.0)
+    async def fly(station):
+        await asyncio.sleep(5.0)
+        await getattr(station, command)()
+        await station.wait_landed(120.0)
 
-    truth, result = run_virtual(fly())
+    _, truth, result = operator_flight(seed, ROW_1_6_M, fly)
     assert all(t.landed and not t.armed for t in truth)
     assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
     assert any(e.text.startswith(f"{command}: vehicles in 3 take-off layers land") for e in result.events)
@@ -246,3 +248,33 @@ def test_an_operator_take_off_then_land_without_formation_lands_the_layers_lowes
     assert heights[first_down, 2] > DEMO.altitude_m, heights[first_down]  # vehicle 3 (top layer) still up there
     homes = result.truth_pos_ned_m[0, :, :2]
     assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2] - homes, axis=1).max() < 3.0
+
+
+def test_one_vehicle_landing_or_returning_through_a_layer_beside_another_is_refused() -> None:
+    """After a take-off in layers from a row 1.6 m apart (vehicles 1 and 4 at 5 m, 2 above, 3 on top): landing
+    vehicle 3 alone would take it down beside 1, 2 and 4, and returning vehicle 2 would climb it past 3 and bring
+    it down beside 1 and 4 -- both refused, saying whom they would pass, and by truth neither moves; landing vehicle 1
+    (nothing below it) is done; the fleet's land then takes the rest layer by layer."""
+
+    async def fly(station):
+        modes = [t.flight_mode for t in station.link.all_telemetry().values()]
+        refusals = []
+        for command, sid in (("land", 3), ("rtl", 2)):
+            with pytest.raises(CommandRefused) as refused:
+                await getattr(station, command)(sid)
+            refusals.append(refused.value.reason)
+        await asyncio.sleep(3.0)
+        after = [t.flight_mode for t in station.link.all_telemetry().values()], [t.in_air for t in
+                                                                                 station.link.all_telemetry().values()]
+        await station.land(1)
+        await station.link.wait_until(lambda t: not t.in_air, 1, 60.0, "landed")
+        await station.land()
+        await station.wait_landed(120.0)
+        return refusals, modes, after
+
+    (refusals, modes, (modes_after, in_air_after)), end, result = operator_flight(7, ROW_1_6_M, fly)
+    assert refusals[0].startswith("it would pass vehicles 1, 2, 4, in the air in a take-off layer below it"), refusals
+    assert refusals[1].startswith("it would pass vehicles 1, 3, 4, in the air in a take-off layer that its climb"), refusals
+    assert modes_after == modes and all(in_air_after), (modes, modes_after)  # nobody was sent anywhere
+    assert all(t.landed and not t.armed for t in end)
+    assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
