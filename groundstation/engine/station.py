@@ -55,6 +55,7 @@ from groundstation.mission.plan import (
     takeoff_clearance_m,
     takeoff_layer_m,
     takeoff_layers,
+    vertical_clearance_m,
 )
 
 __all__ = ["Command", "MissionResult", "Station"]
@@ -291,6 +292,10 @@ class Station:
         problem = layers_problem(np.array(list(layer_of.values())), altitude, limits)
         if problem is not None:
             self._refuse(Command.TAKEOFF, system_id, problem)
+        crossing = self._climb_crossing({sid: altitude + layer_m * layer - self._ground_up_m(sid)
+                                         for sid, layer in layer_of.items()})  # fmt: skip
+        if crossing is not None:
+            self._refuse(Command.TAKEOFF, system_id, crossing)
         for sid, layer in layer_of.items():
             self._guidance.layer_up_m[self._ids.index(sid)] = layer_m * layer
         waves = sorted(set(layer_of.values()), reverse=True)
@@ -324,6 +329,26 @@ class Station:
             ids = None if len(waves) == 1 else [sid for sid, n in layer_of.items() if n == layer]
             await self._each(Command.TAKEOFF, system_id, one, checked=True, ids=ids,
                              done=f"at {altitude + layer * layer_m:g} m above {self._reference_name()}")
+
+    def _climb_crossing(self, targets_m: dict[int, float]) -> str | None:
+        """Why a take-off of these vehicles (system id -> take-off height above its home, m) would climb one of
+        them past a vehicle already in the air beside it -- horizontally closer than the take-off clearance and
+        below its take-off altitude + ``vertical_clearance_m`` -- or None. A fleet's take-off puts such vehicles
+        in layers itself (the highest first); one vehicle after another can be taken off in that order only."""
+        tel = self.link.all_telemetry()
+        pos = self._positions()
+        limits = self.plan.limits
+        for sid, target_m in targets_m.items():
+            k = self._ids.index(sid)
+            top_up_m = -pos[k, 2] + target_m  # its take-off altitude, common frame (m up)
+            near = [other for j, other in enumerate(self._ids) if other not in targets_m and tel[other].in_air
+                    and float(np.linalg.norm(pos[j, :2] - pos[k, :2])) < takeoff_clearance_m(limits)
+                    and -pos[j, 2] < top_up_m + vertical_clearance_m(limits)]  # fmt: skip
+            if near:
+                return (f"vehicle {sid} would climb past {_plural_ids(near)}, in the air closer than "
+                        f"{takeoff_clearance_m(limits):g} m and below its take-off altitude: take off the fleet "
+                        f"together (in layers), or land {'them' if len(near) > 1 else 'it'} first")  # fmt: skip
+        return None
 
     def _reference_name(self) -> str:
         return "their homes" if self.plan.altitude_reference == "home" else "the origin"

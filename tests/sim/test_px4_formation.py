@@ -185,15 +185,17 @@ def test_the_operators_land_during_a_mission_lands_the_formation_in_waves_where_
     assert np.linalg.norm(result.truth_pos_ned_m[-1, :, :2].mean(axis=0) - launch) > 5.0  # landed out there
 
 
-def operator_flight(seed: int, layout: list[tuple[float, float]], after_takeoff):
-    """The operator's flow in lockstep on PX4-faithful vehicles placed at ``layout``: connect, arm, take off,
-    then ``await after_takeoff(station)``, and 2 s more; (its value, the truth at the end, the judged result)."""
+def operator_flight(seed: int, layout: list[tuple[float, float]], after_takeoff, *, takeoff: bool = True):
+    """The operator's flow in lockstep on PX4-faithful vehicles placed at ``layout``: connect, arm, take off the
+    fleet (unless not ``takeoff``), then ``await after_takeoff(station)``, and 2 s more; (its value, the truth at
+    the end, the judged result)."""
 
     async def fly():
         async with Lockstep(DEMO, seed=seed, response="px4", layout_ne_m=layout) as ls:
             await ls.station.connect(timeout_s=CONNECT_TIMEOUT_S)
             await ls.station.arm()
-            await ls.station.takeoff()
+            if takeoff:
+                await ls.station.takeoff()
             value = await after_takeoff(ls.station)
             await asyncio.sleep(2.0)
             return value, ls.truth(), ls.result(ls.station.mission_result(), 0.0)
@@ -276,5 +278,35 @@ def test_one_vehicle_landing_or_returning_through_a_layer_beside_another_is_refu
     assert refusals[0].startswith("it would pass vehicles 1, 2, 4, in the air in a take-off layer below it"), refusals
     assert refusals[1].startswith("it would pass vehicles 1, 3, 4, in the air in a take-off layer that its climb"), refusals
     assert modes_after == modes and all(in_air_after), (modes, modes_after)  # nobody was sent anywhere
+    assert all(t.landed and not t.armed for t in end)
+    assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
+
+
+def test_one_vehicle_taking_off_past_another_in_the_air_beside_it_is_refused_the_highest_first_order_is_not() -> None:
+    """From a row 1.6 m apart (take-off layers: vehicle 1 at 5 m, vehicle 2 above it), one vehicle at a time:
+    vehicle 1 up first, then vehicle 2 would climb past it (from this row, 3 of 6 seeds came 1.06-1.38 m apart by
+    truth): refused, saying why, and by truth vehicle 2 stays on the ground. In the fleet's own order -- vehicle 2
+    first, then vehicle 1 beneath it -- both go up, and by truth they keep the minimum separation."""
+
+    async def fly(station):
+        await station.takeoff(1)
+        with pytest.raises(CommandRefused) as refused:
+            await station.takeoff(2)
+        grounded = not station.link.telemetry(2).in_air
+        await station.land()
+        await station.wait_landed(60.0)
+        await station.arm()
+        await station.takeoff(2)
+        await station.arm(1)  # PX4 disarmed it on the ground meanwhile (COM_DISARM_PRFLT)
+        await station.takeoff(1)
+        both_up = all(station.link.telemetry(sid).in_air for sid in (1, 2))
+        await asyncio.sleep(3.0)
+        await station.land()
+        await station.wait_landed(120.0)
+        return refused.value.reason, grounded, both_up
+
+    (reason, grounded, both_up), end, result = operator_flight(3, ROW_1_6_M, fly, takeoff=False)
+    assert reason.startswith("vehicle 2 would climb past vehicle 1, in the air closer than 4 m"), reason
+    assert grounded and both_up
     assert all(t.landed and not t.armed for t in end)
     assert result.min_separation_m >= DEMO.limits.min_separation_m, result.min_separation_m
