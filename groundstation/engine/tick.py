@@ -165,8 +165,12 @@ class ControlTick:
             if assignment != self._assignment_logged:  # which vehicle flies which slot, and the stress used
                 self._assignment_logged = assignment
                 events.append(TickEvent("formation", f"assignment {assignment}"))
+            # a vehicle follows the setpoints only once PX4 shows OFFBOARD (they stream before it switches, and a
+            # vehicle that keeps still meanwhile is no lag to fit)
+            obeying = active & np.array([(t := telemetry.get(i)) is not None and t.flight_mode == "OFFBOARD"
+                                         for i in ids])  # fmt: skip
             events += [TickEvent("formation", text, sid, "warning")
-                       for sid, text in self.response.update(vel[:, :2], cmd[:, :2], active)]  # fmt: skip
+                       for sid, text in self.response.update(vel[:, :2], cmd[:, :2], obeying)]  # fmt: skip
         after, flying = streaming, tick.formation_active
         for action in actions:
             after, flying = membership_after(action, after, flying)
