@@ -220,6 +220,9 @@ def place_obstacles(obstacles: tuple[PlannedObstacle, ...], origin: GeodeticOrig
 # 2.54 m true reported 2.70 and 2.16 m; sim_stub's estimate model stays within ~1 m)
 ALTITUDE_ERROR_M = 1.0
 TAKEOFF_REACHED_M = 0.5  # a take-off is done this close below its altitude (PX4 holds once its take-off is done)
+# a hovering vehicle's reported altitude strays this far from its target, either way (lockstep on the PX4-faithful
+# emulator, 20 take-offs of 4 vehicles, 10 s of hover each: p99 0.42 m, worst 0.53 m)
+ALTITUDE_HOLD_M = 0.75
 
 
 def takeoff_clearance_m(limits: SafetyLimits) -> float:
@@ -241,8 +244,12 @@ def vertical_clearance_m(limits: SafetyLimits) -> float:
 
 
 def takeoff_layer_m(limits: SafetyLimits) -> float:
-    """Height (m) between two take-off layers: :func:`vertical_clearance_m` plus the take-off's tolerance."""
-    return vertical_clearance_m(limits) + TAKEOFF_REACHED_M
+    """Height (m) between two take-off layers: :func:`vertical_clearance_m`, which the separation failsafes ask of
+    the two vehicles' reported altitudes, plus each one's stray from its target while it hovers
+    (``ALTITUDE_HOLD_M``). With the take-off's tolerance instead (0.5 m: layers 4 m apart), the reported gap of a
+    pair 0.6 m apart horizontally fell to 3.50 m and the observed separation failsafe held the fleet (a row 2 m
+    apart, 1 of 30 lockstep demos failed so)."""
+    return vertical_clearance_m(limits) + 2.0 * ALTITUDE_HOLD_M
 
 
 def takeoff_layers(positions_ne_m: np.ndarray, limits: SafetyLimits, tolerance_m: float = 0.0) -> np.ndarray:

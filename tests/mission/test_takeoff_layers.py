@@ -49,9 +49,10 @@ def test_the_starts_the_layers_cannot_make_safe_are_refused_with_the_reason() ->
     problem = start_problem(PLAN, np.array([(0.0, 0.0), (0.0, 1.0), (20.0, 0.0), (20.0, 8.0)]), obstacles)
     assert problem is not None and "vehicles 1 and 2 start 1.00 m apart" in problem and "min_separation_m" in problem
     low = replace(PLAN, limits=replace(LIMITS, max_altitude_m=10.0))
-    square = np.array([(0.0, 0.0), (0.0, 2.0), (2.0, 0.0), (2.0, 2.0)])  # 4 layers: up to 5 + 3 x 4 = 17 m
+    square = np.array([(0.0, 0.0), (0.0, 2.0), (2.0, 0.0), (2.0, 2.0)])  # 4 layers: up to 5 + 3 x 5 = 20 m
     problem = start_problem(low, square, obstacles)
-    assert problem is not None and "4 layers" in problem and "17 m" in problem and "max_altitude_m" in problem
+    top_m = PLAN.altitude_m + 3 * takeoff_layer_m(LIMITS)
+    assert problem is not None and "4 layers" in problem and f"{top_m:g} m" in problem and "max_altitude_m" in problem
 
 
 def _row(spacing_m: float):
@@ -65,7 +66,7 @@ def _row(spacing_m: float):
 def test_check_accepts_a_start_the_layers_keep_apart_and_says_how_they_take_off() -> None:
     """The assembly from a row 2.2 m apart is not a slot conflict for vehicles in different layers (they are apart
     in altitude until horizontally clear); the summary tells the mission's writer who goes higher."""
-    assert "take off higher, first (vehicles 2 and 4 +4 m)" in summary_line(_row(2.2))
+    assert f"take off higher, first (vehicles 2 and 4 +{takeoff_layer_m(LIMITS):g} m)" in summary_line(_row(2.2))
     assert "take off higher" not in summary_line(_row(5.0))
     with pytest.raises(MissionErrors, match="closer than limits.min_separation_m"):
         _row(1.2)

@@ -62,7 +62,7 @@ def test_the_demo_from_a_row_at_the_takeoff_clearance(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(12, 16))
 def test_the_demo_from_a_row_3_m_apart_takes_off_in_layers_and_flies_at_one_altitude(seed: int) -> None:
     """Four vehicles in a row 3 m apart, closer than a take-off to one altitude allows (from 3 m, 4 of 60 seeds
-    breached, down to 0.92 m): vehicles 2 and 4 climb to a layer above (9 m), then 1 and 3 to the mission's 5 m;
+    breached, down to 0.92 m): vehicles 2 and 4 climb to a layer above (10 m), then 1 and 3 to the mission's 5 m;
     in formation each upper one comes down once it is clear of those below. By truth, no pair comes within the
     minimum separation both horizontally and vertically, and the formation ends up at one altitude."""
     result = run_lockstep(DEMO, seed=seed, response="px4", layout_ne_m=[(0.0, 3.0 * i) for i in range(4)])
