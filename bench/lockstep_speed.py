@@ -19,7 +19,8 @@ goes to the parts they wrap). Each part's figure "x" is simulated seconds per CP
 Usage: python bench/lockstep_speed.py [MISSION] [--seed S] [--response px4|fast] [--repeats N] [--json]
 Target (issue 8): >= 50x real time for 4 vehicles (the demo: ``missions/demo.yaml``). Measured: ~30x (79.5 s
 simulated in 2.45-2.7 s of CPU on an idle 2-core machine; station tick ~53 %, physics ~15 %, the rest ~16 %),
-20-23x before the emulator's physics were compiled (numba).
+20-23x before the emulator's physics were compiled (numba). On a slower shared machine (2026-12-17): 19-23x
+before the safety filter's rows were compiled (station tick 2.10 s of CPU), 21-24x after (1.78 s).
 """
 
 from __future__ import annotations
