@@ -227,7 +227,6 @@ class SafetyFilter:
         ok = self._q > 1e-6 * max(float(np.max(np.abs(self._q))), 1e-12)
         self._inv_q = np.where(ok, 1.0 / np.where(ok, self._q, 1.0), 0.0)  # 0: not controllable
         self._q_ok = ok
-        self._q_all_ok = bool(ok.all())
         self.q_max = float(np.max(self._q))
         s = self.sample_spacing_s
         self.intersample_m = float(

@@ -335,15 +335,13 @@ class Station:
         them past a vehicle already in the air beside it -- horizontally closer than the take-off clearance and
         below its take-off altitude + ``vertical_clearance_m`` -- or None. A fleet's take-off puts such vehicles
         in layers itself (the highest first); one vehicle after another can be taken off in that order only."""
-        tel = self.link.all_telemetry()
         pos = self._positions()
         limits = self.plan.limits
+        others = np.array([sid not in targets_m for sid in self._ids])
         for sid, target_m in targets_m.items():
             k = self._ids.index(sid)
             top_up_m = -pos[k, 2] + target_m  # its take-off altitude, common frame (m up)
-            near = [other for j, other in enumerate(self._ids) if other not in targets_m and tel[other].in_air
-                    and float(np.linalg.norm(pos[j, :2] - pos[k, :2])) < takeoff_clearance_m(limits)
-                    and -pos[j, 2] < top_up_m + vertical_clearance_m(limits)]  # fmt: skip
+            near = self._airborne_beside(k, others & (-pos[:, 2] < top_up_m + vertical_clearance_m(limits)))
             if near:
                 return (f"vehicle {sid} would climb past {_plural_ids(near)}, in the air closer than "
                         f"{takeoff_clearance_m(limits):g} m and below its take-off altitude: take off the fleet "
@@ -485,18 +483,25 @@ class Station:
         down) through another take-off layer beside a vehicle in the air there, horizontally closer than the
         take-off clearance: it would pass it without the altitude that kept them apart. (The fleet's land and rtl
         take the layers in turn; kill stays available.)"""
+        if not self.link.telemetry(system_id).in_air:
+            return
         k = self._ids.index(system_id)
         up_m = self._guidance.layer_up_m
-        tel = self.link.all_telemetry()
-        pos = self._positions()
-        crossed = up_m < up_m[k] if command is Command.LAND else up_m != up_m[k]
-        near = [sid for j, sid in enumerate(self._ids) if j != k and crossed[j] and tel[sid].in_air
-                and float(np.linalg.norm(pos[j, :2] - pos[k, :2])) < takeoff_clearance_m(self.plan.limits)]
-        if near and tel[system_id].in_air:
+        near = self._airborne_beside(k, up_m < up_m[k] if command is Command.LAND else up_m != up_m[k])
+        if near:
             where = "below it" if command is Command.LAND else "that its climb and descent pass"
             self._refuse(command, system_id, f"it would pass {_plural_ids(near)}, in the air in a take-off layer "
                          f"{where}, closer than {takeoff_clearance_m(self.plan.limits):g} m: land "
                          f"{'them' if len(near) > 1 else 'it'} first, or the fleet (layer by layer)")  # fmt: skip
+
+    def _airborne_beside(self, k: int, among: np.ndarray) -> list[int]:
+        """System ids of the vehicles in the air, of those ``among`` (N,) bool selects, horizontally closer to
+        vehicle ``k`` (fleet index) than the take-off clearance (common NE frame, as measured)."""
+        tel = self.link.all_telemetry()
+        pos = self._positions()
+        gaps_m = np.linalg.norm(pos[:, :2] - pos[k, :2], axis=1)  # NaN (unknown) compares False
+        return [sid for j, sid in enumerate(self._ids)
+                if j != k and among[j] and tel[sid].in_air and gaps_m[j] < takeoff_clearance_m(self.plan.limits)]
 
     async def _land_layers(self, command: Command) -> bool:
         """A fleet not in formation with vehicles in the air in more than one take-off layer (``Guidance.
